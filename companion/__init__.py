@@ -1,0 +1,1 @@
+"""Companion flight software for drone swarms (the `swarm-companion` daemon and its pure core)."""

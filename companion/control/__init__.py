@@ -1,0 +1,1 @@
+"""Pure formation controllers: Observation -> Decision. No sockets, clocks or files here."""

@@ -1,0 +1,82 @@
+"""The controller interface: Observation in, Decision out.
+
+Everything is in the shared ENU frame (metres, seconds). A controller instance may
+keep state between ticks (a warm start, a mode filter) but never touches I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+import numpy as np
+
+Mode = Literal["formation", "tailgating"]
+
+
+@dataclass(frozen=True)
+class NeighbourState:
+    """What a neighbour last shared. `trajectory[k]` is its predicted position at t + (k+1)*trajectory_dt."""
+
+    drone_id: int
+    t: float
+    position: np.ndarray  # (3,)
+    velocity: np.ndarray  # (3,)
+    mode: Mode = "formation"
+    kappa: float = 1.0
+    trajectory: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    trajectory_dt: float = 0.0
+
+    def position_at(self, t: float) -> np.ndarray:
+        """Where this neighbour is expected at time t: its shared prediction, else constant velocity."""
+        age = t - self.t
+        if len(self.trajectory) and self.trajectory_dt > 0.0:
+            times = self.t + self.trajectory_dt * np.arange(0, len(self.trajectory) + 1)
+            path = np.vstack([self.position, self.trajectory])
+            if age <= times[-1] - self.t:
+                return np.array([np.interp(t, times, path[:, a]) for a in range(3)])
+            return path[-1] + self.velocity * (t - times[-1])
+        return self.position + self.velocity * age
+
+
+@dataclass(frozen=True)
+class Observation:
+    t: float  # seconds on the shared clock
+    position: np.ndarray  # (3,) ENU, shared frame
+    velocity: np.ndarray  # (3,) ENU
+    neighbours: tuple[NeighbourState, ...] = ()
+    obstacle_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (M, 2) ENU
+
+
+@dataclass(frozen=True)
+class Decision:
+    velocity: np.ndarray  # (3,) ENU velocity command, already bounded by the controller
+    trajectory: np.ndarray  # (K, 3) predicted positions at t + (k+1)*trajectory_dt
+    trajectory_dt: float
+    mode: Mode
+    kappa: float
+    status: str = "ok"  # "ok", or why the command is a fallback
+    solve_time_s: float = 0.0
+    diagnostics: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ControllerSetup:
+    """Everything a controller needs to know about the mission and this drone, fixed for a flight."""
+
+    drone_id: int  # also this drone's formation slot
+    offsets: np.ndarray  # (n, 2) formation slots [forward, left], indexed by drone id
+    u_ref: np.ndarray  # (2,) unit travel direction, ENU
+    v_ref: float
+    altitude: float
+    radius: float
+    sensing_range: float
+    max_speed: float
+    max_accel: float
+    dt: float  # control period, s
+
+
+class Controller(Protocol):
+    name: str
+
+    def decide(self, obs: Observation) -> Decision: ...

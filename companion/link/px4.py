@@ -1,0 +1,78 @@
+"""PX4 dialect: flight-mode encoding in HEARTBEAT.custom_mode and the commands that set them.
+
+custom_mode = main_mode << 16 | sub_mode << 24. Everything PX4-specific about modes
+lives here, so a second autopilot dialect is one more file like this one.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+
+class MainMode(IntEnum):
+    MANUAL = 1
+    ALTCTL = 2
+    POSCTL = 3
+    AUTO = 4
+    ACRO = 5
+    OFFBOARD = 6
+    STABILIZED = 7
+
+
+class AutoSubMode(IntEnum):
+    READY = 1
+    TAKEOFF = 2
+    LOITER = 3  # "Hold"
+    MISSION = 4
+    RTL = 5
+    LAND = 6
+
+
+def encode_custom_mode(main: int, sub: int = 0) -> int:
+    return (int(main) << 16) | (int(sub) << 24)
+
+
+def decode_custom_mode(custom_mode: int) -> tuple[int, int]:
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+_NAMES = {
+    (MainMode.MANUAL, 0): "manual",
+    (MainMode.ALTCTL, 0): "altctl",
+    (MainMode.POSCTL, 0): "posctl",
+    (MainMode.OFFBOARD, 0): "offboard",
+    (MainMode.ACRO, 0): "acro",
+    (MainMode.STABILIZED, 0): "stabilized",
+    (MainMode.AUTO, AutoSubMode.READY): "ready",
+    (MainMode.AUTO, AutoSubMode.TAKEOFF): "takeoff",
+    (MainMode.AUTO, AutoSubMode.LOITER): "hold",
+    (MainMode.AUTO, AutoSubMode.MISSION): "mission",
+    (MainMode.AUTO, AutoSubMode.RTL): "rtl",
+    (MainMode.AUTO, AutoSubMode.LAND): "land",
+}
+_BY_NAME = {name: key for key, name in _NAMES.items()}
+
+
+def mode_name(custom_mode: int) -> str:
+    main, sub = decode_custom_mode(custom_mode)
+    if main != MainMode.AUTO:
+        sub = 0
+    return _NAMES.get((main, sub), f"unknown({main},{sub})")
+
+
+def custom_mode_of(name: str) -> int:
+    """custom_mode for a mode name such as 'offboard' or 'hold'."""
+    main, sub = _BY_NAME[name]
+    return encode_custom_mode(main, sub)
+
+
+def set_mode_params(name: str) -> tuple[float, float, float]:
+    """MAV_CMD_DO_SET_MODE params 1..3: custom-mode flag, main mode, sub mode."""
+    main, sub = _BY_NAME[name]
+    return 1.0, float(main), float(sub)
+
+
+# Ports of PX4 SITL: instance i sends to UDP 14540+i (the offboard API port) from 14580+i.
+OFFBOARD_PORT_BASE = 14540
+VEHICLE_PORT_OFFSET = 40
+GCS_PORT = 14550

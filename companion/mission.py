@@ -1,0 +1,58 @@
+"""What the swarm is asked to do: mission, formation and vehicle geometry.
+
+These sections appear, with the same keys, in scenario files and in the companion's
+field configuration, so they are declared once here.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+from pydantic import Field, field_validator, model_validator
+
+from companion.settings import Strict
+
+Vec2 = tuple[float, float]
+
+
+class MissionSpec(Strict):
+    direction: Vec2 = Field(description="u_ref, ENU (x east, y north); normalised on load")
+    speed: float = Field(gt=0.0, le=15.0, description="v_ref, m/s")
+    altitude: float = Field(gt=0.5, le=120.0, description="flight altitude above the swarm origin, m")
+    goal_line: float = Field(description="done when <p, u_ref> >= goal_line, m")
+    timeout_s: float = Field(default=240.0, gt=0.0, description="give up after this long in the SIL")
+
+    @field_validator("direction")
+    @classmethod
+    def _unit(cls, v: Vec2) -> Vec2:
+        n = math.hypot(*v)
+        if not math.isfinite(n) or n < 1e-9:
+            raise ValueError("must be a non-zero [x, y] vector")
+        return (v[0] / n, v[1] / n)
+
+    @property
+    def u_ref(self) -> np.ndarray:
+        return np.array(self.direction, dtype=float)
+
+
+class FormationSpec(Strict):
+    shape: Literal["pentagon", "v", "line", "custom"] = "pentagon"
+    spacing: float = Field(default=1.2, gt=0.0, le=50.0, description="circumradius or neighbour spacing, m")
+    offsets: list[Vec2] | None = Field(default=None, description="custom shape: [forward, left] per slot, m")
+
+    @model_validator(mode="after")
+    def _custom_needs_offsets(self) -> FormationSpec:
+        if self.shape == "custom" and not self.offsets:
+            raise ValueError("shape 'custom' needs offsets = [[forward, left], ...], one per drone")
+        if self.shape != "custom" and self.offsets is not None:
+            raise ValueError("offsets are only used with shape = 'custom'")
+        return self
+
+
+class VehicleSpec(Strict):
+    radius: float = Field(default=0.2, gt=0.0, le=5.0, description="body radius r, m")
+    sensing_range: float = Field(default=3.0, gt=0.0, le=100.0, description="range sensor radius r_s, m")
+    max_speed: float = Field(default=1.5, gt=0.0, le=20.0, description="v_max, m/s")
+    max_accel: float = Field(default=2.0, gt=0.0, le=20.0, description="u_max, m/s^2")

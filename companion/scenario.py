@@ -1,0 +1,107 @@
+"""Scenario files (TOML, `configs/scenarios/`): a world and a mission, as data.
+
+A scenario gives the obstacles (closed polygons in ENU metres), the mission, the
+formation, the vehicles and how the swarm starts. The simulator, the SIL launcher
+and the in-process harnesses all read scenarios through `load_scenario`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from pydantic import Field, field_validator, model_validator
+
+from companion.control.formation import formation_offsets
+from companion.mission import FormationSpec, MissionSpec, Vec2, VehicleSpec
+from companion.settings import Strict, load_toml_model
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
+DEFAULT_SCENARIO = SCENARIO_DIR / "thesis-passage-1.toml"
+
+# Drones never start closer than this to each other (takeoff needs room), metres.
+MIN_START_GAP = 1.0
+
+
+class OriginSpec(Strict):
+    lat_deg: float = Field(default=47.397742, ge=-90.0, le=90.0)
+    lon_deg: float = Field(default=8.545594, ge=-180.0, le=180.0)
+    alt_m: float = Field(default=488.0, ge=-500.0, le=9000.0)
+
+
+class SwarmSpec(Strict):
+    drones: int = Field(default=5, ge=1, le=64)
+    start_center: Vec2 = (0.0, 0.0)
+    start_spread: float = Field(default=1.5, ge=0.0, le=1000.0)
+    seed: int = 1
+    start_positions: list[Vec2] | None = Field(default=None, description="explicit starts, one per drone")
+
+
+class ObstacleSpec(Strict):
+    polygon: list[Vec2]
+
+    @field_validator("polygon")
+    @classmethod
+    def _polygon(cls, v: list[Vec2]) -> list[Vec2]:
+        if len(v) < 3:
+            raise ValueError("a polygon needs at least 3 [x, y] vertices")
+        if not np.all(np.isfinite(np.array(v))):
+            raise ValueError("vertices must be finite numbers")
+        return v
+
+
+class Scenario(Strict):
+    name: str = Field(min_length=1)
+    description: str = ""
+    origin: OriginSpec = OriginSpec()
+    mission: MissionSpec
+    formation: FormationSpec = FormationSpec()
+    vehicle: VehicleSpec = VehicleSpec()
+    swarm: SwarmSpec = SwarmSpec()
+    obstacles: list[ObstacleSpec] = []
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Scenario:
+        n = self.swarm.drones
+        if self.formation.shape == "custom" and len(self.formation.offsets or []) != n:
+            raise ValueError(f"formation.offsets has {len(self.formation.offsets or [])} slots for swarm.drones = {n}")
+        if self.swarm.start_positions is not None and len(self.swarm.start_positions) != n:
+            raise ValueError(f"swarm.start_positions has {len(self.swarm.start_positions)} entries for swarm.drones = {n}")
+        return self
+
+    def with_drones(self, n: int) -> Scenario:
+        """The same scenario flown by n drones (custom shapes and explicit starts must match)."""
+        swarm = self.swarm.model_copy(update={"drones": n})
+        return Scenario.model_validate({**self.model_dump(), "swarm": swarm.model_dump()})
+
+    def polygons(self) -> list[np.ndarray]:
+        return [np.array(o.polygon, dtype=float) for o in self.obstacles]
+
+    def offsets(self) -> np.ndarray:
+        return formation_offsets(self.formation, self.swarm.drones)
+
+    def start_positions(self) -> np.ndarray:
+        """(n, 2) ENU start points: explicit, or seeded random within start_spread, kept apart."""
+        if self.swarm.start_positions is not None:
+            return np.array(self.swarm.start_positions, dtype=float)
+        rng = np.random.default_rng(self.swarm.seed)
+        centre = np.array(self.swarm.start_center, dtype=float)
+        n = self.swarm.drones
+        for spread in self.swarm.start_spread * np.array([1.0, 1.25, 1.5, 2.0, 3.0]) + 1e-9:
+            pts: list[np.ndarray] = []
+            for _ in range(200 * n):
+                r = spread * np.sqrt(rng.uniform())
+                a = rng.uniform(0.0, 2.0 * np.pi)
+                p = centre + r * np.array([np.cos(a), np.sin(a)])
+                if all(np.linalg.norm(p - q) >= MIN_START_GAP for q in pts):
+                    pts.append(p)
+                    if len(pts) == n:
+                        return np.array(pts)
+        # the spread cannot hold n drones: fall back to a grid around the centre
+        side = int(np.ceil(np.sqrt(n)))
+        grid = [centre + MIN_START_GAP * np.array([i % side, i // side]) for i in range(n)]
+        return np.array(grid) - (np.mean(grid, axis=0) - centre)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    return load_toml_model(Scenario, Path(path))
