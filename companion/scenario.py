@@ -14,7 +14,7 @@ from pydantic import Field, field_validator, model_validator
 
 from companion.control.formation import formation_offsets
 from companion.mission import FormationSpec, MissionSpec, Vec2, VehicleSpec
-from companion.settings import Strict, load_toml_model
+from companion.settings import Strict, load_toml_model, parse_model
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
 DEFAULT_SCENARIO = SCENARIO_DIR / "thesis-passage-1.toml"
@@ -71,8 +71,9 @@ class Scenario(Strict):
 
     def with_drones(self, n: int) -> Scenario:
         """The same scenario flown by n drones (custom shapes and explicit starts must match)."""
-        swarm = self.swarm.model_copy(update={"drones": n})
-        return Scenario.model_validate({**self.model_dump(), "swarm": swarm.model_dump()})
+        data = self.model_dump()
+        data["swarm"]["drones"] = n
+        return parse_model(Scenario, data, f"{self.name} with {n} drones")
 
     def polygons(self) -> list[np.ndarray]:
         return [np.array(o.polygon, dtype=float) for o in self.obstacles]

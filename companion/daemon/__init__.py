@@ -1,0 +1,1 @@
+"""The `swarm-companion` daemon: configuration, flight lifecycle and the control tick."""

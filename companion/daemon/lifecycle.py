@@ -1,0 +1,36 @@
+"""The flight lifecycle as an explicit state machine, driven one control tick at a time.
+
+connect -> healthy -> start -> arm -> take off -> prime setpoints -> offboard ->
+mission -> at goal (hold or land) -> done. Two failsafes already hold here: an
+autopilot that stops heartbeating, and a mode change by someone else (pilot, ground
+station, the autopilot's own failsafe). In both the companion stops commanding and
+never takes offboard back by itself.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+
+
+class Phase(str, Enum):
+    CONNECTING = "connecting"
+    WAIT_HEALTHY = "wait_healthy"
+    WAIT_START = "wait_start"
+    ARMING = "arming"
+    TAKING_OFF = "taking_off"
+    PRIMING = "priming"
+    ENTERING_OFFBOARD = "entering_offboard"
+    MISSION = "mission"
+    AT_GOAL = "at_goal"
+    DONE = "done"
+    LINK_LOST = "link_lost"
+    OVERRIDDEN = "overridden"  # someone else took the vehicle: hands off
+    FAILED = "failed"
+
+
+# phases in which this companion streams velocity setpoints
+STREAMING = frozenset({Phase.PRIMING, Phase.ENTERING_OFFBOARD, Phase.MISSION})
+# phases in which the vehicle is expected to be in offboard, so another mode means an override
+OFFBOARD_EXPECTED = frozenset({Phase.MISSION})
+# phases that end the flight for this companion
+TERMINAL = frozenset({Phase.DONE, Phase.LINK_LOST, Phase.OVERRIDDEN, Phase.FAILED})

@@ -1,0 +1,277 @@
+"""One drone's daemon: read -> observe -> decide -> send, at a fixed rate.
+
+Each tick takes a telemetry snapshot from the link, the live neighbours from the bus
+and the latest range scan, asks the (pure) controller for a Decision, streams it to
+the autopilot when the lifecycle says so, publishes this drone's state and writes a
+line to the flight log. Commands that wait for an ACK run on a worker thread so a
+slow autopilot never stalls the tick.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+
+import numpy as np
+
+from companion.bus.wire import Health, StateMessage
+from companion.bus.zenoh_bus import SwarmBus
+from companion.control.formation import formation_depth, formation_offsets
+from companion.control.types import Controller, ControllerSetup, Decision, Observation
+from companion.daemon.config import CompanionConfig
+from companion.daemon.flight_log import FlightLog
+from companion.daemon.lifecycle import OFFBOARD_EXPECTED, STREAMING, TERMINAL, Phase
+from companion.frames import GeoOrigin
+from companion.link import px4
+from companion.link.mavlink_link import CommandResult, MavlinkLink
+from companion.link.obstacle_distance import obstacle_points
+from companion.link.telemetry import Telemetry
+from companion.mission import MissionSpec
+
+PRIME_S = 1.0  # PX4 engages offboard only after about 1 s of setpoint stream
+TAKEOFF_TOLERANCE_M = 0.3
+SCAN_MAX_AGE_S = 0.5
+RETRY_S = 1.0
+
+
+def controller_setup(cfg: CompanionConfig) -> ControllerSetup:
+    return ControllerSetup(
+        drone_id=cfg.drone_id,
+        offsets=formation_offsets(cfg.formation, cfg.swarm.size),
+        u_ref=cfg.mission.u_ref,
+        v_ref=cfg.mission.speed,
+        altitude=cfg.mission.altitude,
+        radius=cfg.vehicle.radius,
+        sensing_range=cfg.vehicle.sensing_range,
+        max_speed=cfg.vehicle.max_speed,
+        max_accel=cfg.vehicle.max_accel,
+        dt=1.0 / cfg.controller.rate_hz,
+    )
+
+
+def progress(position: np.ndarray, mission: MissionSpec) -> float:
+    """How far along u_ref a point is: the goal is reached at mission.goal_line."""
+    return float(np.dot(position[:2], mission.u_ref))
+
+
+class Companion:
+    def __init__(self, cfg: CompanionConfig, controller: Controller):
+        self.cfg = cfg
+        self.origin = GeoOrigin(cfg.origin.lat_deg, cfg.origin.lon_deg, cfg.origin.alt_m)
+        self.setup = controller_setup(cfg)
+        self.controller = controller
+        self.heading = math.atan2(self.setup.u_ref[1], self.setup.u_ref[0])
+        self.log = FlightLog(cfg.log.dir, cfg.drone_id)
+        self.link = MavlinkLink(cfg.autopilot.url, source_system=cfg.drone_id + 1)
+        self.bus = SwarmBus(
+            swarm_id=cfg.swarm.id,
+            drone_id=cfg.drone_id,
+            listen=cfg.zenoh.listen,
+            connect=cfg.zenoh.connect,
+            multicast_scouting=cfg.zenoh.multicast_scouting,
+        )
+        self.phase = Phase.CONNECTING
+        self.phase_since = time.monotonic()
+        self._commands = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mavlink-cmd")
+        self._pending: Future[CommandResult] | None = None
+        self._next_try = 0.0
+        self._seq = 0
+        self.deadline_misses = 0
+        self._stop = threading.Event()
+        # the hold/land distance past the goal line when neighbours are not all there yet
+        self._goal_margin = formation_depth(self.setup.offsets) + 2.0
+
+    # --- lifecycle -------------------------------------------------------------------------
+    def _enter(self, phase: Phase, why: str = "") -> None:
+        self.log.write("phase", phase=phase.value, previous=self.phase.value, why=why)
+        print(f"drone {self.cfg.drone_id}: {self.phase.value} -> {phase.value} {why}".rstrip(), flush=True)
+        self.phase, self.phase_since = phase, time.monotonic()
+        self._pending, self._next_try = None, 0.0
+
+    def _command(self, fn, *args) -> CommandResult | None:
+        """Start a command on the worker (once per retry period); return its result when it is in."""
+        now = time.monotonic()
+        if self._pending is None:
+            if now < self._next_try:
+                return None
+            self._pending = self._commands.submit(fn, *args)
+            return None
+        if not self._pending.done():
+            return None
+        result = self._pending.result()
+        self._pending, self._next_try = None, now + RETRY_S
+        return result
+
+    def _advance(self, tel: Telemetry, position: np.ndarray, at_goal: bool) -> None:
+        now = time.monotonic()
+        mode = px4.mode_name(tel.custom_mode)
+        if self.phase not in TERMINAL and self.phase != Phase.CONNECTING:
+            if now - tel.heartbeat_at > self.cfg.autopilot.heartbeat_timeout_s:
+                self._enter(Phase.LINK_LOST, "autopilot heartbeat lost: not commanding")
+                return
+        if self.phase in OFFBOARD_EXPECTED and mode != "offboard":
+            self._enter(Phase.OVERRIDDEN, f"vehicle left offboard for {mode}: hands off")
+            return
+        p = self.phase
+        if p == Phase.CONNECTING:
+            if tel.heartbeat_at > -math.inf:
+                self._enter(Phase.WAIT_HEALTHY, f"autopilot system {self.link.target_system}")
+        elif p == Phase.WAIT_HEALTHY:
+            if tel.has_position:
+                self._enter(Phase.WAIT_START if not self.cfg.flight.autostart else Phase.ARMING)
+        elif p == Phase.ARMING:
+            if tel.armed:
+                self._enter(Phase.TAKING_OFF)
+            elif (r := self._command(self.link.arm)) is not None and not r.accepted:
+                self.log.write("command", what="arm", result=r.describe())
+        elif p == Phase.TAKING_OFF:
+            if position[2] >= self.cfg.mission.altitude - TAKEOFF_TOLERANCE_M:
+                self._enter(Phase.PRIMING)
+            elif now - self.phase_since > self.cfg.flight.takeoff_timeout_s:
+                self._enter(Phase.FAILED, "take-off did not reach the mission altitude")
+                self._commands.submit(self.link.land)
+            elif mode != "takeoff" and not (mode == "hold" and position[2] > 0.5):
+                target = self.origin.alt_m + self.cfg.mission.altitude
+                if (r := self._command(self.link.takeoff, target)) is not None and not r.accepted:
+                    self.log.write("command", what="takeoff", result=r.describe())
+        elif p == Phase.PRIMING:
+            if now - self.phase_since >= PRIME_S:
+                self._enter(Phase.ENTERING_OFFBOARD)
+        elif p == Phase.ENTERING_OFFBOARD:
+            if mode == "offboard":
+                self._enter(Phase.MISSION)
+            elif (r := self._command(self.link.set_mode, "offboard")) is not None and not r.accepted:
+                self.log.write("command", what="offboard", result=r.describe())
+        elif p == Phase.MISSION:
+            if at_goal:
+                self._enter(Phase.AT_GOAL, f"goal line passed; {self.cfg.flight.at_goal}")
+        elif p == Phase.AT_GOAL:
+            wanted = self.cfg.flight.at_goal
+            if mode == wanted:
+                self._enter(Phase.DONE)
+            elif wanted == "hold":
+                self._command(self.link.set_mode, "hold")
+            else:
+                self._command(self.link.land)
+
+    def _goal_reached(self, position: np.ndarray, obs: Observation) -> bool:
+        """Past the line, and either every neighbour is too or this drone is well clear of it."""
+        mine = progress(position, self.cfg.mission)
+        line = self.cfg.mission.goal_line
+        if mine < line:
+            return False
+        if mine >= line + self._goal_margin:
+            return True
+        return all(progress(n.position, self.cfg.mission) >= line for n in obs.neighbours)
+
+    # --- the tick --------------------------------------------------------------------------
+    def tick(self) -> None:
+        tel = self.link.telemetry()
+        now = time.time()
+        if not tel.has_position:
+            self._advance(tel, np.zeros(3), False)
+            return
+        position, velocity = tel.position_enu(self.origin), tel.velocity_enu()
+        scan_fresh = tel.obstacle is not None and time.monotonic() - tel.obstacle_at < SCAN_MAX_AGE_S
+        points = obstacle_points(tel.obstacle, position, tel.yaw_enu) if scan_fresh else np.zeros((0, 2))
+        obs = Observation(
+            t=now,
+            position=position,
+            velocity=velocity,
+            neighbours=self.bus.neighbours(time.monotonic(), self.cfg.zenoh.neighbour_timeout_s),
+            obstacle_points=points,
+        )
+        decision = self.controller.decide(obs)
+        self._advance(tel, position, self.phase == Phase.MISSION and self._goal_reached(position, obs))
+        commanding = self.phase in STREAMING
+        if self.phase == Phase.MISSION:
+            command = decision.velocity
+        elif commanding:  # priming: hover in place until offboard is engaged
+            command = np.zeros(3)
+        else:
+            command = None
+        if command is not None:
+            self.link.send_velocity(command, self.heading)
+        self._publish(now, position, velocity, decision, tel)
+        self.log.write(
+            "tick",
+            phase=self.phase.value,
+            mode=px4.mode_name(tel.custom_mode),
+            armed=tel.armed,
+            p=position,
+            v=velocity,
+            cmd=command if command is not None else None,
+            ctl_mode=decision.mode,
+            kappa=decision.kappa,
+            status=decision.status,
+            solve_ms=decision.solve_time_s * 1000.0,
+            neighbours=[n.drone_id for n in obs.neighbours],
+            points=len(points),
+        )
+
+    def _publish(self, now: float, position, velocity, decision: Decision, tel: Telemetry) -> None:
+        health = Health(0)
+        if tel.armed:
+            health |= Health.ARMED
+        if px4.mode_name(tel.custom_mode) == "offboard":
+            health |= Health.OFFBOARD
+        if self.phase not in (Phase.LINK_LOST, Phase.CONNECTING):
+            health |= Health.LINK_OK
+        if decision.status != "ok":
+            health |= Health.CONTROLLER_FALLBACK
+        if self.phase == Phase.MISSION:
+            health |= Health.IN_MISSION
+        if self.phase in (Phase.AT_GOAL, Phase.DONE):
+            health |= Health.GOAL_REACHED
+        self._seq += 1
+        self.bus.publish(
+            StateMessage(
+                drone_id=self.cfg.drone_id,
+                seq=self._seq,
+                t=now,
+                position=position,
+                velocity=velocity,
+                mode=decision.mode,
+                kappa=decision.kappa,
+                health=health,
+                trajectory=decision.trajectory,
+                trajectory_dt=decision.trajectory_dt,
+            )
+        )
+
+    # --- the loop --------------------------------------------------------------------------
+    def run(self, duration_s: float | None = None) -> int:
+        period = 1.0 / self.cfg.controller.rate_hz
+        start = time.monotonic()
+        next_at = start
+        try:
+            while not self._stop.is_set():
+                self.tick()
+                if duration_s is not None and time.monotonic() - start >= duration_s:
+                    break
+                next_at += period
+                delay = next_at - time.monotonic()
+                if delay < 0.0:
+                    self.deadline_misses += 1
+                    next_at = time.monotonic()
+                else:
+                    self._stop.wait(delay)
+        finally:
+            self.shutdown()
+        return 0
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def shutdown(self) -> None:
+        """Leave the vehicle safe: if this companion was flying it in offboard, ask for hold."""
+        if self.phase in STREAMING:
+            result = self.link.set_mode("hold")
+            self.log.write("command", what="hold on shutdown", result=result.describe())
+        self.log.write("shutdown", phase=self.phase.value, deadline_misses=self.deadline_misses, bus=self.bus.counters())
+        self._commands.shutdown(wait=False, cancel_futures=True)
+        self.bus.close()
+        self.link.close()
+        self.log.close()

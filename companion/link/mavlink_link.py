@@ -1,0 +1,202 @@
+"""The autopilot link over pymavlink: handshake, telemetry, commands and offboard setpoints.
+
+One reader thread keeps a `Telemetry` snapshot fresh and routes COMMAND_ACKs; one
+heartbeat thread announces this companion (MAV_TYPE_ONBOARD_CONTROLLER, component 191)
+at 1 Hz. Everything the daemon sends goes through the small methods below, in ENU,
+converted to NED here and nowhere else.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+from companion.errors import UserError  # noqa: E402
+from companion.frames import enu_to_ned  # noqa: E402
+from companion.link import px4  # noqa: E402
+from companion.link.telemetry import Telemetry  # noqa: E402
+
+mav = mavutil.mavlink
+
+# velocity + yaw; position, acceleration and yaw rate ignored (PX4 offboard velocity control)
+TYPE_MASK_VELOCITY_YAW = 0x09C7
+COMMAND_RETRIES = 3  # as MAVSDK: 3 tries, 0.5 s apart
+COMMAND_TIMEOUT_S = 0.5
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    command: int
+    result: int | None  # MAV_RESULT, None when no ACK came back
+
+    @property
+    def accepted(self) -> bool:
+        return self.result == mav.MAV_RESULT_ACCEPTED
+
+    def describe(self) -> str:
+        if self.result is None:
+            return "no COMMAND_ACK"
+        return mav.enums["MAV_RESULT"][self.result].name
+
+
+class MavlinkLink:
+    """A connection to one autopilot (PX4 dialect), e.g. url 'udpin:0.0.0.0:14540'."""
+
+    def __init__(self, url: str, source_system: int, source_component: int = mav.MAV_COMP_ID_ONBOARD_COMPUTER):
+        try:
+            self._conn = mavutil.mavlink_connection(
+                url, source_system=source_system, source_component=source_component, autoreconnect=True
+            )
+        except OSError as exc:
+            raise UserError(f"autopilot.url {url!r}: cannot open ({exc.strerror or exc}); is the port in use?") from None
+        self._conn.mav.robust_parsing = True
+        self._send_lock = threading.Lock()
+        self._state_lock = threading.Lock()
+        self._telemetry = Telemetry()
+        self._acks: dict[int, int] = {}
+        self._ack_cond = threading.Condition(self._state_lock)
+        self.target_system = 0
+        self._closing = threading.Event()
+        self._reader = threading.Thread(target=self._read_loop, name="mavlink-rx", daemon=True)
+        self._heartbeat = threading.Thread(target=self._heartbeat_loop, name="mavlink-hb", daemon=True)
+        self._reader.start()
+        self._heartbeat.start()
+
+    # --- receiving -------------------------------------------------------------------
+    def _read_loop(self) -> None:
+        while not self._closing.is_set():
+            try:
+                msg = self._conn.recv_match(blocking=True, timeout=0.1)
+            except Exception:  # a broken datagram must not stop the link  # noqa: BLE001
+                with self._state_lock:
+                    self._telemetry.malformed += 1
+                continue
+            if msg is not None:
+                self._handle(msg)
+
+    def _handle(self, msg) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            with self._state_lock:
+                self._telemetry.malformed += 1
+            return
+        src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if kind == "HEARTBEAT":
+            if src_comp != mav.MAV_COMP_ID_AUTOPILOT1 or msg.type == mav.MAV_TYPE_GCS:
+                return
+            with self._state_lock:
+                self.target_system = self.target_system or src_sys
+                if src_sys != self.target_system:
+                    return
+                t = self._telemetry
+                t.heartbeat_at = time.monotonic()
+                t.custom_mode = msg.custom_mode
+                t.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            return
+        if not self.target_system or src_sys != self.target_system:
+            return
+        with self._state_lock:
+            t = self._telemetry
+            if kind == "GLOBAL_POSITION_INT":
+                t.global_at = time.monotonic()
+                t.lat_deg, t.lon_deg, t.alt_amsl_m = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
+                t.velocity_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 0.01
+            elif kind == "ATTITUDE":
+                t.yaw_ned = msg.yaw
+            elif kind == "EXTENDED_SYS_STATE":
+                t.landed_state = msg.landed_state
+            elif kind == "OBSTACLE_DISTANCE":
+                t.obstacle_at, t.obstacle = time.monotonic(), msg
+            elif kind == "COMMAND_ACK":
+                self._acks[msg.command] = msg.result
+                self._ack_cond.notify_all()
+
+    def telemetry(self) -> Telemetry:
+        """A consistent copy of the latest telemetry."""
+        with self._state_lock:
+            return copy.copy(self._telemetry)
+
+    def wait_heartbeat(self, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and not self._closing.is_set():
+            if self.telemetry().heartbeat_at > -math.inf:
+                return True
+            time.sleep(0.05)
+        return False
+
+    # --- sending ---------------------------------------------------------------------
+    def _send(self, fn_name: str, *args) -> None:
+        with self._send_lock:
+            try:
+                getattr(self._conn.mav, fn_name)(*args)
+            except OSError:
+                pass  # link down: the heartbeat watchdog in the daemon notices
+
+    def _heartbeat_loop(self) -> None:
+        while not self._closing.wait(1.0):
+            self._send(
+                "heartbeat_send", mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE
+            )
+
+    def command(self, command: int, *params: float, retries: int = COMMAND_RETRIES) -> CommandResult:
+        """COMMAND_LONG with retries until a COMMAND_ACK arrives (IN_PROGRESS waits further)."""
+        p = list(params) + [0.0] * (7 - len(params))
+        for attempt in range(retries):
+            with self._state_lock:
+                self._acks.pop(command, None)
+            self._send("command_long_send", self.target_system, mav.MAV_COMP_ID_AUTOPILOT1, command, attempt, *p)
+            deadline = time.monotonic() + COMMAND_TIMEOUT_S
+            with self._ack_cond:
+                while time.monotonic() < deadline:
+                    result = self._acks.get(command)
+                    if result is not None and result != mav.MAV_RESULT_IN_PROGRESS:
+                        return CommandResult(command, result)
+                    self._ack_cond.wait(max(0.0, deadline - time.monotonic()))
+        return CommandResult(command, None)
+
+    def arm(self) -> CommandResult:
+        return self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+
+    def disarm(self) -> CommandResult:
+        return self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+
+    def takeoff(self, altitude_amsl_m: float) -> CommandResult:
+        nan = math.nan
+        return self.command(mav.MAV_CMD_NAV_TAKEOFF, -1.0, 0.0, 0.0, nan, nan, nan, altitude_amsl_m)
+
+    def land(self) -> CommandResult:
+        return self.command(mav.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan)
+
+    def set_mode(self, name: str) -> CommandResult:
+        flag, main, sub = px4.set_mode_params(name)
+        return self.command(mav.MAV_CMD_DO_SET_MODE, flag, main, sub)
+
+    def send_velocity(self, velocity_enu: np.ndarray, yaw_enu: float) -> None:
+        """One offboard velocity setpoint (LOCAL_NED axes; origin-free), holding the given heading."""
+        v = enu_to_ned(velocity_enu)
+        yaw_ned = math.remainder(math.pi / 2.0 - yaw_enu, 2.0 * math.pi)
+        boot_ms = int(time.monotonic() * 1000) & 0xFFFFFFFF
+        self._send(
+            "set_position_target_local_ned_send",
+            boot_ms, self.target_system, mav.MAV_COMP_ID_AUTOPILOT1, mav.MAV_FRAME_LOCAL_NED,
+            TYPE_MASK_VELOCITY_YAW, 0.0, 0.0, 0.0, float(v[0]), float(v[1]), float(v[2]),
+            0.0, 0.0, 0.0, yaw_ned, 0.0,
+        )  # fmt: skip
+
+    def close(self) -> None:
+        self._closing.set()
+        self._reader.join(timeout=1.0)
+        self._heartbeat.join(timeout=1.5)
+        try:
+            self._conn.close()
+        except OSError:
+            pass

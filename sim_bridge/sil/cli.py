@@ -1,0 +1,104 @@
+"""`swarm-sil`: run a whole swarm in software-in-the-loop and score the flight.
+
+    swarm-sil run [SCENARIO] [--drones N] [--controller NAME] [--out DIR]
+
+SCENARIO is a scenario file or the name of a bundled one (configs/scenarios/);
+with no arguments the default scenario is flown by its 5 drones. Exit code 0 on a
+successful flight, 1 on a failed one, 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from companion.control.registry import CONTROLLERS
+from companion.errors import UserError, run_cli
+from companion.scenario import DEFAULT_SCENARIO, SCENARIO_DIR, load_scenario
+
+DEFAULT_CONTROLLER = "erc"
+
+
+def resolve_scenario(arg: str | None) -> Path:
+    if arg is None:
+        return DEFAULT_SCENARIO
+    path = Path(arg)
+    if path.exists():
+        return path
+    bundled = SCENARIO_DIR / f"{arg}.toml"
+    if bundled.exists():
+        return bundled
+    names = ", ".join(sorted(p.stem for p in SCENARIO_DIR.glob("*.toml")))
+    raise UserError(f"scenario {arg!r}: no such file or bundled scenario (bundled: {names})")
+
+
+def _parse(argv: list[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="swarm-sil", description="Software-in-the-loop swarm flights.")
+    sub = ap.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="fly one scenario with the simulator and one companion per drone")
+    run.add_argument("scenario", nargs="?", default=None, help="scenario file or bundled scenario name")
+    run.add_argument("--drones", type=int, default=None, help="number of drones (default: the scenario's)")
+    run.add_argument("--controller", default=DEFAULT_CONTROLLER, help=f"one of {', '.join(CONTROLLERS)}")
+    run.add_argument("--out", type=Path, default=None, help="output directory (default runs/<scenario>-<time>)")
+    run.add_argument("--timeout", type=float, default=None, help="seconds before giving up (default: the scenario's)")
+    run.add_argument("--mavlink-base-port", type=int, default=14540, help="vehicle i uses UDP base+i (PX4 SITL: 14540)")
+    run.add_argument("--zenoh-base-port", type=int, default=17447, help="drone i's Zenoh peer listens on TCP base+i")
+    return ap.parse_args(argv)
+
+
+def _summary(m: dict, out: Path) -> str:
+    def f(key: str, fmt: str = "{:.3f}") -> str:
+        v = m.get(key)
+        return "n/a" if v is None else (fmt.format(v) if isinstance(v, float) else str(v))
+
+    rows = [
+        ("scenario", f("scenario")), ("controller", f("controller")), ("drones", f("drones")),
+        ("outcome", f("outcome")), ("success", f("success")), ("collisions", f("collisions")),
+        ("min separation [m]", f("min_separation_m")), ("min obstacle clearance [m]", f("min_obstacle_clearance_m")),
+        ("mean order", f("mean_order")), ("mean speed [m/s]", f("mean_speed_mps")),
+        ("mean formation error [m]", f("mean_formation_error_m")), ("acceleration cost", f("acceleration_cost", "{:.1f}")),
+        ("travel time [s]", f("travel_time_s", "{:.1f}")), ("metrics", str(out / "metrics.json")),
+    ]  # fmt: skip
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
+
+
+def _main(argv: list[str] | None = None) -> int:
+    args = _parse(argv)
+    path = resolve_scenario(args.scenario)
+    scenario = load_scenario(path)
+    if args.drones is not None:
+        if not 1 <= args.drones <= 64:
+            raise UserError(f"--drones {args.drones}: must be between 1 and 64")
+        scenario = scenario.with_drones(args.drones)
+    if args.controller not in CONTROLLERS:
+        raise UserError(f"--controller {args.controller!r}: unknown; choose one of {', '.join(CONTROLLERS)}")
+    for flag, port in (("--mavlink-base-port", args.mavlink_base_port), ("--zenoh-base-port", args.zenoh_base_port)):
+        if not 1024 <= port <= 65000:
+            raise UserError(f"{flag} {port}: must be between 1024 and 65000")
+    out = args.out or Path("runs") / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    from sim_bridge.sil.launcher import SilOptions, run_sil
+
+    print(f"swarm-sil: flying {scenario.name} with {scenario.swarm.drones} drones ({args.controller}); output in {out}", flush=True)
+    metrics = run_sil(
+        SilOptions(
+            scenario=scenario,
+            scenario_path=path,
+            controller=args.controller,
+            out=out,
+            mavlink_base_port=args.mavlink_base_port,
+            zenoh_base_port=args.zenoh_base_port,
+            timeout_s=args.timeout,
+        )
+    )
+    print(_summary(metrics, out), flush=True)
+    return 0 if metrics["success"] else 1
+
+
+def main(argv: list[str] | None = None) -> None:
+    run_cli(lambda: _main(argv))
+
+
+if __name__ == "__main__":
+    main()

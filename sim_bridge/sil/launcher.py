@@ -1,0 +1,210 @@
+"""`swarm-sil run`: the simulator plus one companion process per drone, watched and scored.
+
+The launcher writes one companion config per drone (MAVLink on the PX4 SITL port of
+its vehicle, Zenoh peers on loopback with explicit endpoints), starts `swarm-sim`,
+waits for its ready line, starts the companions, and watches the ground-truth log
+until every drone is past the goal line, a collision happens, a process dies, or the
+timeout. Then it stops everything it started and scores the flight.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import subprocess
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import tomli_w
+
+from companion.errors import UserError
+from companion.link.px4 import VEHICLE_PORT_OFFSET
+from companion.scenario import Scenario
+from sim_bridge.sil.processes import ProcessGroup
+from sim_bridge.sil.scoring import (
+    collision_events,
+    progress,
+    read_controller_trace,
+    score,
+)
+from sim_bridge.sil.truth import TruthTail, read_truth, stack_rows
+
+SIM_READY_TIMEOUT_S = 30.0
+POLL_S = 0.25
+
+
+@dataclass(frozen=True)
+class SilOptions:
+    scenario: Scenario
+    scenario_path: Path
+    controller: str
+    out: Path
+    mavlink_base_port: int = 14540
+    zenoh_base_port: int = 17447
+    timeout_s: float | None = None
+    swarm_id: str = "sil"
+
+
+def _check_udp_free(port: int, flag: str) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("0.0.0.0", port))
+        except OSError:
+            raise UserError(f"UDP port {port} is in use (another SITL or SIL?); choose another with {flag}") from None
+
+
+def _check_tcp_free(port: int, flag: str) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            raise UserError(f"TCP port {port} is in use; choose another with {flag}") from None
+
+
+def companion_config(opt: SilOptions, drone_id: int) -> dict:
+    sc, n = opt.scenario, opt.scenario.swarm.drones
+    endpoint = lambda i: f"tcp/127.0.0.1:{opt.zenoh_base_port + i}"  # noqa: E731
+    return {
+        "drone_id": drone_id,
+        "swarm": {"id": opt.swarm_id, "size": n},
+        "autopilot": {"url": f"udpin:127.0.0.1:{opt.mavlink_base_port + drone_id}"},
+        "origin": sc.origin.model_dump(),
+        "zenoh": {
+            "listen": [endpoint(drone_id)],
+            "connect": [endpoint(j) for j in range(n) if j != drone_id],
+            "multicast_scouting": False,
+        },
+        "mission": {**sc.mission.model_dump(), "direction": list(sc.mission.direction)},
+        "formation": sc.formation.model_dump(exclude_none=True),
+        "vehicle": sc.vehicle.model_dump(),
+        "controller": {"name": opt.controller, "rate_hz": 10.0},
+        "flight": {"autostart": True, "at_goal": "hold"},
+        "log": {"dir": str(opt.out / "logs")},
+    }
+
+
+def _timeout(sc: Scenario, override: float | None) -> float:
+    return override if override is not None else sc.mission.timeout_s
+
+
+class Watch:
+    """Online view of the truth log: has the flight ended, and why."""
+
+    def __init__(self, path: Path, scenario: Scenario):
+        self.tail = TruthTail(path)
+        self.sc = scenario
+        self.rows: list[dict] = []
+        self.latest_t = math.nan
+
+    def poll(self) -> str | None:
+        new = self.tail.new_rows()
+        if not new:
+            return None
+        self.rows.extend(new)
+        n = self.sc.swarm.drones
+        recent = stack_rows(new, n)
+        if not len(recent.t):
+            return None
+        self.latest_t = float(recent.t[-1])
+        pairs, walls = collision_events(recent, self.sc)
+        if pairs or walls:
+            return f"collision (pairs {sorted(pairs)}, wall contacts {sorted(walls)})"
+        if np.all(progress(recent, self.sc.mission.u_ref)[-1] >= self.sc.mission.goal_line):
+            return "all drones past the goal line"
+        return None
+
+
+def run_sil(opt: SilOptions) -> dict:
+    sc, n = opt.scenario, opt.scenario.swarm.drones
+    for i in range(n):
+        _check_udp_free(opt.mavlink_base_port + i, "--mavlink-base-port")
+        _check_udp_free(opt.mavlink_base_port + VEHICLE_PORT_OFFSET + i, "--mavlink-base-port")
+        _check_tcp_free(opt.zenoh_base_port + i, "--zenoh-base-port")
+    (opt.out / "logs").mkdir(parents=True, exist_ok=True)
+    (opt.out / "configs").mkdir(parents=True, exist_ok=True)
+    truth_path = opt.out / "truth.csv"
+    truth_path.unlink(missing_ok=True)
+    for old in (opt.out / "logs").glob("drone-*-flight.jsonl"):
+        old.unlink()
+    scenario_copy = opt.out / "scenario.toml"
+    scenario_copy.write_bytes(opt.scenario_path.read_bytes())
+
+    procs = ProcessGroup()
+    outcome = "timeout"
+    started = time.monotonic()
+    try:
+        sim = procs.start(
+            "sim",
+            "sim_bridge.sim_main",
+            ["--vehicles", str(n), "--scenario", str(scenario_copy), "--base-port", str(opt.mavlink_base_port),
+             "--truth-log", str(truth_path)],
+            opt.out / "logs" / "sim.log",
+            stdout_pipe=True,
+        )  # fmt: skip
+        _wait_ready(sim, opt.out / "logs" / "sim.log")
+        for i in range(n):
+            cfg_path = opt.out / "configs" / f"drone-{i}.toml"
+            cfg_path.write_text(tomli_w.dumps(companion_config(opt, i)))
+            procs.start(f"drone-{i}", "companion.daemon.main", ["--config", str(cfg_path)], opt.out / "logs" / f"companion-{i}.log")
+        watch = Watch(truth_path, sc)
+        deadline = started + _timeout(sc, opt.timeout_s)
+        while True:
+            reason = watch.poll()
+            if reason is not None:
+                outcome = reason
+                break
+            dead = procs.dead()
+            if dead:
+                outcome = "process exited early: " + ", ".join(f"{name} (code {code})" for name, code in dead)
+                break
+            if time.monotonic() > deadline:
+                outcome = f"timeout after {_timeout(sc, opt.timeout_s):.0f} s"
+                break
+            time.sleep(POLL_S)
+    except KeyboardInterrupt:
+        outcome = "interrupted"
+        raise
+    finally:
+        # companions first: each puts its vehicle in hold; then the simulator flushes its log
+        procs.stop(names=[f"drone-{i}" for i in range(n)])
+        procs.stop()
+    track = read_truth(truth_path, n) if truth_path.exists() else stack_rows([], n)
+    traces = [read_controller_trace(opt.out / "logs" / f"drone-{i}-flight.jsonl") for i in range(n)]
+    metrics = score(track, sc, opt.controller, traces)
+    metrics["outcome"] = outcome
+    metrics["wall_time_s"] = round(time.monotonic() - started, 1)
+    (opt.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics
+
+
+def _wait_ready(sim: subprocess.Popen, log_path: Path) -> None:
+    """Block until the simulator prints its ready line; then keep draining its stdout into its log."""
+    ready = threading.Event()
+
+    def pump() -> None:
+        assert sim.stdout is not None
+        with log_path.open("ab") as log:
+            for line in sim.stdout:
+                if line.startswith(b"swarm-sim ready"):
+                    ready.set()
+                log.write(line)
+                log.flush()
+
+    threading.Thread(target=pump, name="sim-stdout", daemon=True).start()
+    end = time.monotonic() + SIM_READY_TIMEOUT_S
+    while not ready.wait(0.1):
+        if sim.poll() is not None:
+            detail = _last_line(log_path)
+            raise UserError(f"swarm-sim exited with code {sim.returncode} before it was ready: {detail}")
+        if time.monotonic() > end:
+            raise UserError(f"swarm-sim did not report ready within {SIM_READY_TIMEOUT_S:.0f} s (see {log_path})")
+
+
+def _last_line(path: Path) -> str:
+    lines = [ln for ln in path.read_text(errors="replace").splitlines() if ln.strip()] if path.exists() else []
+    return lines[-1] if lines else "no output"
+

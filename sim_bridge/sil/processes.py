@@ -1,0 +1,63 @@
+"""Child processes the launcher owns: started tied to its life, always stopped.
+
+Each child gets PR_SET_PDEATHSIG, so even a launcher killed with SIGKILL leaves no
+orphans; a normal stop is SIGTERM, a grace period, then SIGKILL.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass
+
+
+class ProcessGroup:
+    def __init__(self) -> None:
+        self.procs: list[tuple[str, subprocess.Popen]] = []
+        self._logs: list = []
+
+    def start(self, name: str, module: str, args: list[str], log_path: Path | None, stdout_pipe: bool = False) -> subprocess.Popen:
+        out = subprocess.PIPE if stdout_pipe else None
+        err = None
+        if log_path is not None:
+            f = log_path.open("ab")
+            self._logs.append(f)
+            err = f
+            out = subprocess.PIPE if stdout_pipe else f
+        proc = subprocess.Popen(
+            [sys.executable, "-m", module, *args], stdout=out, stderr=err, preexec_fn=_die_with_parent
+        )
+        self.procs.append((name, proc))
+        return proc
+
+    def dead(self) -> list[tuple[str, int]]:
+        return [(n, p.returncode) for n, p in self.procs if p.poll() is not None]
+
+    def stop(self, grace_s: float = 8.0, names: list[str] | None = None) -> None:
+        """SIGTERM every (named) child, wait for them together, SIGKILL what is left."""
+        chosen = [(n, p) for n, p in self.procs if names is None or n in names]
+        for _, p in chosen:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        end = time.monotonic() + grace_s
+        for _, p in chosen:
+            try:
+                p.wait(timeout=max(0.1, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        if names is None:
+            for f in self._logs:
+                f.close()

@@ -1,0 +1,193 @@
+"""Scoring a flight from ground truth (thesis section 4.4 metrics).
+
+Definitions, all in the shared ENU frame over the horizontal plane:
+- mission window: from the first sample with any drone in offboard to the first sample
+  with every drone past the goal line (or the end of the log);
+- separation: centre-to-centre distance of a pair; a collision is a pair closer than 2r;
+- obstacle clearance: distance from a drone's body (centre minus r) to the nearest wall,
+  negative inside one; a collision is a clearance below 0;
+- order: Phi = mean over the window of |sum_i v_i/|v_i|| / n (drones moving > 5 cm/s);
+- acceleration cost: Gamma = (1/n) sum_i sum_k |u_i(k)|^2, u from the velocity
+  resampled at the control step tau;
+- formation error: mean of |p_i - p*_i|, p*_i the reference of the mode and kappa the
+  drone's own controller reported in its flight log at that time.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from companion.control.references import desired_position
+from companion.geometry import distance_to_edges, inside_any, polygon_edges
+from companion.scenario import Scenario
+from sim_bridge.sil.truth import TruthTrack
+
+MOVING_MPS = 0.05
+
+
+@dataclass(frozen=True)
+class ControllerTrace:
+    """What one drone's controller said over time: kappa and mode per tick, from its flight log."""
+
+    t: np.ndarray
+    kappa: np.ndarray
+    tailgating: np.ndarray  # bool
+
+    def at(self, t: float) -> tuple[float, bool] | None:
+        k = int(np.searchsorted(self.t, t, side="right")) - 1
+        if k < 0:
+            return None
+        return float(self.kappa[k]), bool(self.tailgating[k])
+
+
+def read_controller_trace(path: Path) -> ControllerTrace | None:
+    ts, ks, tg = [], [], []
+    if not path.exists():
+        return None
+    with path.open(encoding="utf-8") as f:
+        for line in f:
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a line cut by a kill
+            if rec.get("kind") == "tick" and rec.get("phase") == "mission":
+                ts.append(rec["t"])
+                ks.append(rec.get("kappa") or 0.0)
+                tg.append(rec.get("ctl_mode") == "tailgating")
+    if not ts:
+        return None
+    return ControllerTrace(np.array(ts), np.array(ks), np.array(tg))
+
+
+def progress(track: TruthTrack, u_ref: np.ndarray) -> np.ndarray:
+    """(T, N) distance of each drone along the travel direction."""
+    return track.position[..., :2] @ u_ref
+
+
+def pair_distances(position: np.ndarray) -> np.ndarray:
+    """(T, N, N) horizontal centre distances, inf on the diagonal."""
+    d = np.linalg.norm(position[:, :, None, :2] - position[:, None, :, :2], axis=-1)
+    idx = np.arange(position.shape[1])
+    d[:, idx, idx] = np.inf
+    return d
+
+
+def obstacle_clearance(position: np.ndarray, scenario: Scenario) -> np.ndarray:
+    """(T, N) clearance of each drone's body to the nearest wall (negative when inside)."""
+    polys = scenario.polygons()
+    flat = position[..., :2].reshape(-1, 2)
+    d = distance_to_edges(flat, polygon_edges(polys))
+    d = np.where(inside_any(flat, polys), -d, d) - scenario.vehicle.radius
+    return d.reshape(position.shape[:2])
+
+
+def mission_window(track: TruthTrack, scenario: Scenario) -> tuple[int, int, bool]:
+    """Sample indices [start, end] of the mission, and whether every drone passed the goal line."""
+    offboard = np.any(track.mode == "offboard", axis=1)
+    if not offboard.any():
+        return 0, -1, False
+    start = int(np.argmax(offboard))
+    passed = np.all(progress(track, scenario.mission.u_ref) >= scenario.mission.goal_line, axis=1)
+    passed[:start] = False
+    if passed.any():
+        return start, int(np.argmax(passed)), True
+    return start, len(track.t) - 1, False
+
+
+def collision_events(track: TruthTrack, scenario: Scenario) -> tuple[set[tuple[int, int]], set[int]]:
+    """Distinct pairs that came closer than 2r, and drones that touched a wall."""
+    r = scenario.vehicle.radius
+    d = pair_distances(track.position)
+    pairs = {(int(i), int(j)) for _, i, j in np.argwhere(d < 2.0 * r) if i < j}
+    walls = {int(i) for _, i in np.argwhere(obstacle_clearance(track.position, scenario) < 0.0)}
+    return pairs, walls
+
+
+def _resample(track: TruthTrack, a: int, b: int, tau: float) -> np.ndarray:
+    """(K, N, 2) horizontal velocity at step tau over samples a..b."""
+    t = track.t[a : b + 1]
+    grid = np.arange(t[0], t[-1] + 1e-9, tau)
+    v = track.velocity[a : b + 1, :, :2]
+    out = np.empty((len(grid), v.shape[1], 2))
+    for i in range(v.shape[1]):
+        for ax in range(2):
+            out[:, i, ax] = np.interp(grid, t, v[:, i, ax])
+    return out
+
+
+def formation_errors(
+    track: TruthTrack, scenario: Scenario, traces: list[ControllerTrace | None], a: int, b: int, d_ref: float
+) -> np.ndarray:
+    """|p_i - p*_i| for every drone and mission sample where its controller's mode is known."""
+    offsets, u_ref = scenario.offsets(), scenario.mission.u_ref
+    n = track.drones
+    errs = []
+    for k in range(a, b + 1):
+        pos = track.position[k, :, :2]
+        for i in range(n):
+            said = traces[i].at(track.t[k]) if traces[i] is not None else None
+            if said is None:
+                continue
+            kappa, tailgating = said
+            others = [j for j in range(n) if j != i]
+            target = desired_position(
+                pos[i], pos[others], np.array(others), i, offsets, u_ref, kappa, tailgating, d_ref
+            )
+            if target is not None:
+                errs.append(float(np.linalg.norm(pos[i] - target)))
+    return np.array(errs)
+
+
+def score(
+    track: TruthTrack,
+    scenario: Scenario,
+    controller: str,
+    traces: list[ControllerTrace | None],
+    tau: float = 0.1,
+    d_ref: float | None = None,
+) -> dict:
+    n = track.drones
+    r = scenario.vehicle.radius
+    d_ref = 3.0 * r if d_ref is None else d_ref
+    pairs, walls = collision_events(track, scenario) if len(track.t) else (set(), set())
+    a, b, reached = mission_window(track, scenario) if len(track.t) else (0, -1, False)
+    flown = b > a
+    sep = float(pair_distances(track.position).min()) if len(track.t) and n > 1 else math.inf
+    clearance = float(obstacle_clearance(track.position, scenario).min()) if len(track.t) else math.inf
+    metrics: dict = {
+        "success": bool(reached and not pairs and not walls),
+        "collisions": len(pairs) + len(walls),
+        "colliding_pairs": sorted([list(p) for p in pairs]),
+        "wall_contacts": sorted(walls),
+        "min_separation_m": sep,
+        "min_obstacle_clearance_m": clearance,
+        "mean_order": math.nan,
+        "mean_speed_mps": math.nan,
+        "mean_formation_error_m": math.nan,
+        "acceleration_cost": math.nan,
+        "travel_time_s": float(track.t[b] - track.t[a]) if reached else math.nan,
+        "reached_goal": bool(reached),
+        "drones": n,
+        "controller": controller,
+        "scenario": scenario.name,
+    }
+    if flown:
+        v = track.velocity[a : b + 1, :, :2]
+        speed = np.linalg.norm(v, axis=-1)
+        moving = speed > MOVING_MPS
+        heading = np.where(moving[..., None], v / np.maximum(speed, 1e-9)[..., None], 0.0)
+        order = np.linalg.norm(heading.sum(axis=1), axis=-1) / np.maximum(moving.sum(axis=1), 1)
+        metrics["mean_order"] = float(order[moving.any(axis=1)].mean()) if moving.any() else math.nan
+        metrics["mean_speed_mps"] = float(speed.mean())
+        vs = _resample(track, a, b, tau)
+        u = np.diff(vs, axis=0) / tau
+        metrics["acceleration_cost"] = float((u**2).sum() / n)
+        errs = formation_errors(track, scenario, traces, a, b, d_ref)
+        if len(errs):
+            metrics["mean_formation_error_m"] = float(errs.mean())
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in metrics.items()}
