@@ -1,0 +1,89 @@
+"""Formation scale kappa and mode from the estimated passage width (DESIGN.md section 5).
+
+The law, for passage width w_e, formation width w_f, body radius r and lambda > 2:
+    kappa = 1                  when w_e >= w_f + 2r          (the formation fits)
+    kappa = (w_e - 2r) / w_f   while lambda*r < w_e < w_f + 2r (shrink)
+    tailgating (kappa = 0)     when w_e <= lambda*r          (single file)
+No width estimate (a side of the passage not seen) counts as an unbounded width.
+
+A lidar width is noisy (beam spacing, range noise, the nearest point hopping between
+beams), so the raw law would flip modes every tick near lambda*r. What we chose:
+- Enter tailgating at once when w_e <= lambda*r: going single file is the safe move
+  and a late switch is what hits walls.
+- Leave tailgating only after w_e > lambda*r + exit_band (0.4 m = 2r: more than the
+  noise of a 5-degree scan at 3 m, 0.26 m) has held for exit_hold_s (0.5 s, five
+  ticks at 10 Hz), so a single wide reading inside a choke does not re-form.
+- kappa drops to a smaller target at once (the shape must fit now) but grows at no
+  more than kappa_rise_rate (0.5 /s). A noisy width then gives the lower envelope
+  of the law, which is the conservative side, and regrowth is smooth.
+- On leaving tailgating kappa restarts at the law value, not at 0: a formation with
+  kappa near 0 pulls every drone onto one point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from companion.control.types import Mode
+
+
+@dataclass(frozen=True)
+class ReconfigParams:
+    lam: float = 12.0  # tailgating at or below lam * r
+    exit_band: float = 0.4  # m: leave tailgating above lam * r + exit_band ...
+    exit_hold_s: float = 0.5  # ... held this long
+    kappa_rise_rate: float = 0.5  # 1/s, kappa's largest growth rate
+
+    def __post_init__(self) -> None:
+        if not self.lam > 2.0:
+            raise ValueError("lam must be > 2 (a passage narrower than 2r fits no drone)")
+        if self.exit_band < 0.0 or self.exit_hold_s < 0.0 or self.kappa_rise_rate <= 0.0:
+            raise ValueError("exit_band and exit_hold_s must be >= 0, kappa_rise_rate > 0")
+
+
+def kappa_law(width: float | None, formation_width: float, radius: float) -> float:
+    """The formation-mode scale for a width (no hysteresis), in [0, 1]."""
+    if width is None or formation_width <= 0.0:
+        return 1.0
+    return min(1.0, max(0.0, (width - 2.0 * radius) / formation_width))
+
+
+class Reconfiguration:
+    """Mode and kappa of one drone, filtered over ticks. Owned by one controller instance."""
+
+    def __init__(self, radius: float, formation_width: float, params: ReconfigParams | None = None) -> None:
+        self.radius = radius
+        self.formation_width = formation_width
+        self.params = params or ReconfigParams()
+        self.mode: Mode = "formation"
+        self.kappa = 1.0
+        self._wide_for = 0.0  # s the width has been above the exit threshold while tailgating
+
+    @property
+    def enter_width(self) -> float:
+        return self.params.lam * self.radius
+
+    @property
+    def exit_width(self) -> float:
+        return self.enter_width + self.params.exit_band
+
+    def update(self, width: float | None, dt: float) -> tuple[Mode, float]:
+        """Advance by dt seconds with the latest width estimate (None: no passage seen)."""
+        dt = max(0.0, dt)
+        w = float("inf") if width is None else width
+        if self.mode == "formation":
+            if w <= self.enter_width:
+                self.mode, self.kappa, self._wide_for = "tailgating", 0.0, 0.0
+                return self.mode, self.kappa
+            target = kappa_law(width, self.formation_width, self.radius)
+            if target < self.kappa:
+                self.kappa = target
+            else:
+                self.kappa = min(target, self.kappa + self.params.kappa_rise_rate * dt)
+            return self.mode, self.kappa
+        # tailgating
+        self._wide_for = self._wide_for + dt if w > self.exit_width else 0.0
+        if self._wide_for >= self.params.exit_hold_s and w > self.exit_width:
+            self.mode = "formation"
+            self.kappa = kappa_law(width, self.formation_width, self.radius)
+        return self.mode, self.kappa

@@ -1,0 +1,40 @@
+"""Controllers by name, so configs and harnesses pick one with a string.
+
+`make_controller("erc", setup, {"k_form": 0.5})`. Parameters are checked here: an
+unknown key or a bad value is a ValueError that names the key.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from pydantic import BaseModel, ValidationError
+
+from companion.control.erc import ErcController, ErcParams
+from companion.control.types import Controller, ControllerSetup
+from companion.settings import validation_message
+
+# name -> (parameter model, factory)
+_FACTORIES: dict[str, tuple[type[BaseModel], Callable[[ControllerSetup, Any], Controller]]] = {
+    "erc": (ErcParams, ErcController),
+}
+CONTROLLERS: tuple[str, ...] = tuple(_FACTORIES)
+
+
+def make_controller(name: str, setup: ControllerSetup, params: dict | None = None) -> Controller:
+    """A new controller instance for one drone."""
+    if name not in _FACTORIES:
+        raise ValueError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
+    model, factory = _FACTORIES[name]
+    given = dict(params or {})
+    unknown = sorted(set(given) - set(model.model_fields))
+    if unknown:
+        raise ValueError(
+            f"{name}: unknown parameter {unknown[0]!r}; allowed: {', '.join(sorted(model.model_fields))}"
+        )
+    try:
+        parsed = model.model_validate(given)
+    except ValidationError as exc:
+        raise ValueError(validation_message(f"{name} parameters", exc)) from None
+    return factory(setup, parsed)

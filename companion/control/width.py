@@ -1,0 +1,94 @@
+"""Passage width ahead of a drone, from its sensed obstacle points (thesis ch. 3-4).
+
+The points ahead of the drone (<m - p, u_ref> > 0) and within the sensing range are
+grouped into obstacles with DBSCAN; each obstacle is put on the left or the right of
+the travel line through the drone; the passage width is the lateral gap between the
+nearest left point M_l and the nearest right point M_r: w_e = |(M_r - M_l) x u_ref|.
+
+Clustering choices (see `WidthParams`):
+- eps = 0.4 m. A 360-degree scan of 72 beams spaces returns by range * 5 deg, so
+  0.26 m on a wall facing the drone at the 3 m sensing range: a wall stays one cluster.
+  Obstacles closer together than a drone's diameter (2r = 0.4 m for the thesis
+  drone) merge, which is harmless since no drone fits between them; the two walls of
+  the thesis' 1 m passage stay apart.
+- min_samples = 2: a lone return (dust, a spurious echo) is DBSCAN noise and does not
+  narrow the estimated passage; real surfaces give runs of returns. Repulsion in the
+  controllers still sees every point, so a thin pole is avoided anyway.
+- a cluster's side is the sign of its mean lateral coordinate, so a wall that curves
+  across the travel line (a funnel) stays on one side instead of splitting in two.
+
+DBSCAN on <= 72 points takes about 1 ms (brute-force neighbours, sklearn's input
+validation skipped on our already-checked array).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import sklearn
+from sklearn.cluster import DBSCAN
+
+
+@dataclass(frozen=True)
+class WidthParams:
+    eps: float = 0.4  # DBSCAN neighbourhood radius, m
+    min_samples: int = 2  # points (itself included) a core point needs within eps
+
+
+@dataclass(frozen=True)
+class PassageWidth:
+    """Estimated width w_e and the two points that define it (ENU, (2,))."""
+
+    width: float
+    left: np.ndarray
+    right: np.ndarray
+
+
+def lateral(vectors: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
+    """Signed lateral coordinate cross(u_ref, v): positive to the left of travel."""
+    return u_ref[0] * vectors[..., 1] - u_ref[1] * vectors[..., 0]
+
+
+def estimate_width(
+    position: np.ndarray,
+    points: np.ndarray,
+    u_ref: np.ndarray,
+    sensing_range: float,
+    params: WidthParams | None = None,
+) -> PassageWidth | None:
+    """w_e from the points ahead of `position` along `u_ref`; None when the left or right side is empty.
+
+    `position` may be (2,) or (3,) (only x, y are used); non-finite points are ignored.
+    """
+    prm = params or WidthParams()
+    p = np.asarray(position, dtype=float)[:2]
+    u = np.asarray(u_ref, dtype=float)[:2]
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(pts) == 0 or not np.all(np.isfinite(p)):
+        return None
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    rel = pts - p
+    dist = np.hypot(rel[:, 0], rel[:, 1])
+    keep = (rel @ u > 0.0) & (dist <= sensing_range)
+    if np.count_nonzero(keep) < 2:
+        return None
+    pts, rel, dist = pts[keep], rel[keep], dist[keep]
+
+    with sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
+        labels = DBSCAN(eps=prm.eps, min_samples=prm.min_samples, algorithm="brute").fit(rel).labels_
+
+    lat = lateral(rel, u)
+    side = np.zeros(len(pts))  # +1 left, -1 right, 0 noise
+    for lab in np.unique(labels):
+        if lab < 0:
+            continue
+        members = labels == lab
+        side[members] = 1.0 if lat[members].mean() >= 0.0 else -1.0
+
+    left, right = side > 0, side < 0
+    if not left.any() or not right.any():
+        return None
+    m_l = pts[left][np.argmin(dist[left])]
+    m_r = pts[right][np.argmin(dist[right])]
+    return PassageWidth(width=float(abs(lateral(m_r - m_l, u))), left=m_l, right=m_r)
