@@ -6,6 +6,7 @@ so every file a user writes fails the same way: `FILE: key.path: what is wrong`.
 
 from __future__ import annotations
 
+import difflib
 import tomllib
 from pathlib import Path
 from typing import TypeVar
@@ -38,10 +39,19 @@ def _describe(err: dict) -> str:
     return f"{path}: {msg}{shown}"
 
 
+def _typo_hint(err: dict, errors: list[dict]) -> str:
+    """For an unknown key next to a missing one, the likely intended spelling."""
+    parent, name = err["loc"][:-1], str(err["loc"][-1])
+    missing = [str(e["loc"][-1]) for e in errors if e["type"] == "missing" and e["loc"][:-1] == parent]
+    close = difflib.get_close_matches(name, missing, n=1)
+    return f"{'.'.join(str(p) for p in err['loc'])}: unknown key (did you mean {close[0]!r}?)" if close else ""
+
+
 def validation_message(source: str, exc: ValidationError) -> str:
-    """One line for the first problem; the count of the others so the user knows there is more."""
-    errors = exc.errors()
-    first = _describe(errors[0])
+    """One line for the most telling problem (an unknown key explains a missing one); the count of the rest."""
+    errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
+    first = _typo_hint(errors[0], errors) if errors[0]["type"] == "extra_forbidden" else ""
+    first = first or _describe(errors[0])
     more = f" (and {len(errors) - 1} more problem(s))" if len(errors) > 1 else ""
     return f"{source}: {first}{more}"
 

@@ -212,13 +212,13 @@ class Companion:
         )
 
     def _publish(self, now: float, position, velocity, decision: Decision, tel: Telemetry) -> None:
-        health = Health(0)
+        health = Health.POSITION_OK
         if tel.armed:
             health |= Health.ARMED
         if px4.mode_name(tel.custom_mode) == "offboard":
             health |= Health.OFFBOARD
         if self.phase not in (Phase.LINK_LOST, Phase.CONNECTING):
-            health |= Health.LINK_OK
+            health |= Health.AUTOPILOT_LINK_OK
         if decision.status != "ok":
             health |= Health.CONTROLLER_FALLBACK
         if self.phase == Phase.MISSION:

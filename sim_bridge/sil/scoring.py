@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.control.references import desired_position
+from companion.control.references import swarm_references
 from companion.geometry import distance_to_edges, inside_any, polygon_edges
 from companion.scenario import Scenario
 from sim_bridge.sil.truth import TruthTrack
@@ -128,18 +128,15 @@ def formation_errors(
     n = track.drones
     errs = []
     for k in range(a, b + 1):
-        pos = track.position[k, :, :2]
-        for i in range(n):
-            said = traces[i].at(track.t[k]) if traces[i] is not None else None
-            if said is None:
-                continue
-            kappa, tailgating = said
-            others = [j for j in range(n) if j != i]
-            target = desired_position(
-                pos[i], pos[others], np.array(others), i, offsets, u_ref, kappa, tailgating, d_ref
-            )
-            if target is not None:
-                errs.append(float(np.linalg.norm(pos[i] - target)))
+        said = [tr.at(track.t[k]) if tr is not None else None for tr in traces]
+        known = [s is not None for s in said]
+        if not any(known):
+            continue
+        kappas = [s[0] if s is not None else 1.0 for s in said]
+        modes = ["tailgating" if s is not None and s[1] else "formation" for s in said]
+        refs = swarm_references(track.position[k], offsets, u_ref, kappas, modes, d_ref)
+        e = np.linalg.norm(track.position[k, :, :2] - refs, axis=1)
+        errs.extend(float(e[i]) for i in range(n) if known[i] and np.isfinite(e[i]))
     return np.array(errs)
 
 
