@@ -63,8 +63,14 @@ class TruncatedPayload(MalformedPayload):
     """Shorter than the header or than the trajectory length it announces (a kind of malformed)."""
 
 
+class BadMagic(MalformedPayload):
+    """Does not start with our magic: garbage, or another protocol on our key (counted as malformed)."""
+
+
 class ForeignVersion(WireError):
-    """Not our magic, or a format version this build does not speak."""
+    """Our magic but a format version this build does not speak: a peer on another release.
+
+    Kept apart from malformed so version skew in a fleet is visible as such."""
 
     reason = "foreign_version"
 
@@ -173,10 +179,10 @@ def decode_state(data: bytes | bytearray | memoryview) -> StateMessage:
     n = len(data)
     if n > MAX_PAYLOAD_BYTES:
         raise OversizedPayload(f"payload of {n} bytes exceeds {MAX_PAYLOAD_BYTES}")
-    if n < 4:
-        raise TruncatedPayload(f"payload of {n} bytes is shorter than the 4-byte preamble")
+    if n < 3:
+        raise TruncatedPayload(f"payload of {n} bytes is shorter than the 3-byte magic and version")
     if bytes(data[0:2]) != MAGIC:
-        raise ForeignVersion(f"magic {bytes(data[0:2])!r} is not {MAGIC!r}")
+        raise BadMagic(f"magic {bytes(data[0:2])!r} is not {MAGIC!r}")
     if data[2] != VERSION:
         raise ForeignVersion(f"format version {data[2]} is not {VERSION}")
     if n < HEADER_SIZE:
@@ -212,9 +218,11 @@ def decode_state(data: bytes | bytearray | memoryview) -> StateMessage:
         raise MalformedPayload("non-finite number in header")
     if traj_dt < 0.0 or (k > 0 and traj_dt <= 0.0):
         raise MalformedPayload(f"trajectory_dt {traj_dt} invalid for a {k}-point trajectory")
-    traj = np.frombuffer(data, dtype="<f4", count=3 * k, offset=HEADER_SIZE).astype(np.float64).reshape(k, 3)
-    if not np.all(np.isfinite(traj)):
+    raw = np.frombuffer(data, dtype="<f4", count=3 * k, offset=HEADER_SIZE)
+    # Check before widening: casting a signalling NaN warns, and warnings may be errors.
+    if not np.all(np.isfinite(raw)):
         raise MalformedPayload("non-finite number in trajectory")
+    traj = raw.astype(np.float64).reshape(k, 3)
     return StateMessage(
         drone_id=drone_id,
         seq=seq,
