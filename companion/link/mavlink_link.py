@@ -110,6 +110,8 @@ class MavlinkLink:
                 t.global_at = time.monotonic()
                 t.lat_deg, t.lon_deg, t.alt_amsl_m = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
                 t.velocity_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 0.01
+            elif kind == "LOCAL_POSITION_NED":
+                t.local_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
             elif kind == "ATTITUDE":
                 t.yaw_ned = msg.yaw
             elif kind == "EXTENDED_SYS_STATE":

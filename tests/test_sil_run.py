@@ -1,0 +1,45 @@
+"""The main job: `swarm-sil run` flies 5 drones through the default scenario as separate processes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sim_bridge.sil.truth import read_truth
+
+
+@pytest.mark.timeout(400)
+def test_default_scenario_five_drones_succeeds(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "sim_bridge.sil.cli", "run", "--out", str(out),
+         "--mavlink-base-port", "23540", "--zenoh-base-port", "23447"],
+        capture_output=True, text=True, timeout=380,
+    )  # fmt: skip
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert proc.returncode == 0, f"{metrics}\n{proc.stdout}\n{proc.stderr}"
+    assert metrics["scenario"] == "thesis-passage-1" and metrics["drones"] == 5
+    assert metrics["success"] is True and metrics["collisions"] == 0
+    assert metrics["min_separation_m"] >= 0.4 and metrics["min_obstacle_clearance_m"] >= 0.0
+    for key in ("mean_order", "mean_speed_mps", "mean_formation_error_m", "acceleration_cost", "travel_time_s"):
+        assert isinstance(metrics[key], float), key
+    # the ground truth agrees: every drone really crossed x = 22, flying in offboard
+    track = read_truth(out / "truth.csv", 5)
+    assert (track.position[-1, :, 0] >= 22.0).all() or (track.position[:, :, 0].max(axis=0) >= 22.0).all()
+    assert (track.mode == "offboard").any(axis=0).all(), "every drone must have flown in offboard"
+    # the companions' flight logs show the controller reconfigured in the narrow part
+    ticks = [
+        json.loads(line)
+        for i in range(5)
+        for line in (out / "logs" / f"drone-{i}-flight.jsonl").read_text().splitlines()
+        if '"tick"' in line
+    ]
+    assert any(t["ctl_mode"] == "tailgating" for t in ticks)
+    assert any(t["phase"] == "mission" and t["kappa"] is not None and 0.0 < t["kappa"] < 1.0 for t in ticks)
+    # no process the launcher started is left running
+    leftover = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
+    assert leftover.stdout.strip() == "", f"orphans: {leftover.stdout}"
