@@ -1,0 +1,75 @@
+"""`swarm-sim`: N simulated PX4 vehicles on the PX4 SITL ports, until SIGINT/SIGTERM or --duration.
+
+Prints one line `swarm-sim ready: N vehicles, ports A-B -> C-D` on stdout once every
+socket is bound, so a launcher can wait for it; events and the exit summary go to stderr.
+Bad input is one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+from pydantic import ValidationError
+
+from companion.errors import UserError, run_cli
+from companion.link.px4 import OFFBOARD_PORT_BASE, VEHICLE_PORT_OFFSET
+from companion.scenario import DEFAULT_SCENARIO, load_scenario
+from companion.settings import validation_message
+from sim_bridge.simulator import Simulator
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # type: ignore[override]
+        raise UserError(f"{message} (see swarm-sim --help)")
+
+
+def _args(argv: list[str] | None) -> argparse.Namespace:
+    p = _Parser(prog="swarm-sim", description="N simulated PX4 multirotors behind MAVLink 2 over UDP (PX4 SITL ports).")
+    p.add_argument("--vehicles", "-n", type=int, default=None, help="number of vehicles (default: the scenario's swarm.drones)")
+    p.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="scenario TOML (default: %(default)s)")
+    p.add_argument("--base-port", type=int, default=OFFBOARD_PORT_BASE, help="vehicle i sends to base+i from base+40+i (default: %(default)s)")
+    p.add_argument("--truth-log", default=None, help="write ground truth CSV (20 Hz) to this path")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until SIGINT/SIGTERM)")
+    return p.parse_args(argv)
+
+
+def _main(argv: list[str] | None = None) -> int:
+    a = _args(argv)
+    scenario = load_scenario(a.scenario)
+    n = scenario.swarm.drones if a.vehicles is None else a.vehicles
+    if n < 1:
+        raise UserError(f"--vehicles {n}: need at least 1 vehicle")
+    if n > 64:
+        raise UserError(f"--vehicles {n}: at most 64 vehicles (MAVLink system ids and ports)")
+    if not 1024 <= a.base_port <= 65535 - VEHICLE_PORT_OFFSET - n:
+        raise UserError(f"--base-port {a.base_port}: must leave room for ports base..base+{VEHICLE_PORT_OFFSET + n - 1} (1024..65535)")
+    if a.duration is not None and not a.duration > 0:
+        raise UserError(f"--duration {a.duration}: must be a positive number of seconds")
+    if n != scenario.swarm.drones:
+        try:
+            scenario = scenario.with_drones(n)
+        except ValidationError as exc:  # explicit start positions or custom slots for another count
+            raise UserError(validation_message(f"--vehicles {n} with {a.scenario}", exc)) from None
+
+    sim = Simulator(scenario, a.base_port, truth_log=a.truth_log, log=lambda text: print(f"swarm-sim: {text}", file=sys.stderr, flush=True))
+    sim.open()
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: sim.stop())
+        print(sim.ready_line(), flush=True)
+        sim.run(a.duration)
+    finally:
+        sim.close()
+    stats = ", ".join(f"{k} {v}" for k, v in sorted(sim.stats().items())) or "no traffic"
+    print(f"swarm-sim: stopped ({stats})", file=sys.stderr, flush=True)
+    return 0
+
+
+def main() -> None:
+    run_cli(_main)
+
+
+if __name__ == "__main__":
+    main()

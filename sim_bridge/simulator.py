@@ -1,0 +1,115 @@
+"""The real-time loop: N vehicles, N MAVLink endpoints, one selector, one clock.
+
+A single thread wakes for incoming datagrams (handled immediately, so setpoint timing is
+what the client sent) and on a 40 Hz tick, which advances physics and emits the
+streams; 40 Hz divides every stream period (1, 5, 10, 20 Hz) so rates are exact.
+"""
+
+from __future__ import annotations
+
+import math
+import selectors
+import time
+from collections import Counter
+from collections.abc import Callable
+from pathlib import Path
+
+from companion.frames import GeoOrigin
+from companion.scenario import Scenario
+from sim_bridge.lidar import Lidar
+from sim_bridge.mavlink_endpoint import VehicleEndpoint
+from sim_bridge.truth_log import TruthLog
+from sim_bridge.vehicle import Vehicle
+
+TICK_S = 0.025
+MAX_STEP_S = 0.5  # after a stall (suspended process) do not integrate a huge step
+
+
+class Simulator:
+    """Owns the vehicles and their sockets; `open`, then `run` until `stop` or a duration."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        base_port: int,
+        truth_log: str | Path | None = None,
+        log: Callable[[str], None] | None = None,
+    ) -> None:
+        self.scenario = scenario
+        self.base_port = base_port
+        self._truth_path = truth_log
+        self.truth: TruthLog | None = None
+        self._log = log or (lambda _text: None)
+        self._stop = False
+        boot = time.monotonic()
+        geo = GeoOrigin(scenario.origin.lat_deg, scenario.origin.lon_deg, scenario.origin.alt_m)
+        lidar = Lidar(scenario.polygons(), scenario.vehicle.sensing_range)
+        ux, uy = scenario.mission.u_ref
+        heading = math.atan2(ux, uy)  # face the travel direction (NED yaw from north)
+        self.vehicles: list[Vehicle] = []
+        self.endpoints: list[VehicleEndpoint] = []
+        for i, start in enumerate(scenario.start_positions()):
+            say = self._say_for(i + 1)
+            v = Vehicle(start, heading=heading, on_event=say)
+            self.vehicles.append(v)
+            self.endpoints.append(VehicleEndpoint(i, v, lidar, geo, base_port, boot, on_event=say))
+
+    def _say_for(self, sysid: int) -> Callable[[str], None]:
+        return lambda text: self._log(f"vehicle {sysid}: {text}")
+
+    def open(self) -> None:
+        """Bind every socket (all or none) and open the truth log; raises UserError."""
+        try:
+            for ep in self.endpoints:
+                ep.open()
+            if self._truth_path is not None:
+                self.truth = TruthLog(self._truth_path)
+        except BaseException:
+            self.close()
+            raise
+
+    def ready_line(self) -> str:
+        n, b, off = len(self.endpoints), self.base_port, self.endpoints[0].local[1] - self.base_port
+        return f"swarm-sim ready: {n} vehicles, ports {b + off}-{b + off + n - 1} -> {b}-{b + n - 1}"
+
+    def stop(self) -> None:
+        self._stop = True
+
+    def run(self, duration: float | None = None) -> None:
+        sel = selectors.DefaultSelector()
+        for ep in self.endpoints:
+            sel.register(ep.sock, selectors.EVENT_READ, ep)  # type: ignore[arg-type]
+        start = last = next_tick = time.monotonic()
+        try:
+            while not self._stop:
+                for key, _ in sel.select(max(0.0, next_tick - time.monotonic())):
+                    key.data.receive(time.monotonic())
+                now = time.monotonic()
+                if now < next_tick:
+                    continue
+                dt, last = min(now - last, MAX_STEP_S), now
+                for v in self.vehicles:
+                    v.step(dt, now)
+                for ep in self.endpoints:
+                    ep.send_due(now)
+                if self.truth is not None:
+                    self.truth.maybe_record(time.time(), self.vehicles)
+                next_tick += TICK_S
+                if next_tick < now:
+                    next_tick = now + TICK_S
+                if duration is not None and now - start >= duration:
+                    break
+        finally:
+            sel.close()
+
+    def stats(self) -> Counter[str]:
+        total: Counter[str] = Counter()
+        for ep in self.endpoints:
+            total.update(ep.stats)
+        return total
+
+    def close(self) -> None:
+        if self.truth is not None:
+            self.truth.close()
+        for ep in self.endpoints:
+            ep.close()
