@@ -217,3 +217,17 @@ def test_mutated_valid_payloads_only_raise_wire_errors(base, edits, cut, tail):
     assert np.all(np.isfinite(out.position)) and np.all(np.isfinite(out.trajectory))
     assert out.mode in ("formation", "tailgating") and out.trajectory.shape[1] == 3
     decode_state(encode_state(out))  # and it re-encodes
+
+
+def test_the_example_in_wire_format_md_decodes_as_documented():
+    """Keeps the third-party spec honest: its hex dump is what the code produces and accepts."""
+    from pathlib import Path
+
+    doc = (Path(wire.__file__).parent / "WIRE_FORMAT.md").read_text()
+    dump = doc.split("## 7. Example", 1)[1].split("```")[1]
+    data = bytes.fromhex(" ".join(line[6:] for line in dump.strip().splitlines()))
+    m = decode_state(data)
+    assert (m.drone_id, m.seq, m.t, m.mode, m.health) == (3, 42, 1760000000.5, "tailgating", 0x57)
+    np.testing.assert_allclose(m.position, [1.5, -2.0, 5.0])
+    np.testing.assert_allclose(m.trajectory, [[1.8, -1.925, 5.0], [2.1, -1.85, 5.0]], rtol=1e-6)
+    assert encode_state(m) == data

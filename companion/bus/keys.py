@@ -10,7 +10,9 @@ _FORBIDDEN = set("/*$?#")
 def check_swarm_id(swarm_id: str) -> str:
     """A swarm id must be one non-empty key chunk, else it would silently widen or split the namespace."""
     if not isinstance(swarm_id, str) or not swarm_id or _FORBIDDEN & set(swarm_id) or swarm_id.strip() != swarm_id:
-        raise ValueError(f"swarm_id must be a non-empty name without '/', '*', '$', '?', '#' or spaces at the ends, got {swarm_id!r}")
+        raise ValueError(
+            f"swarm_id must be a non-empty name without '/', '*', '$', '?', '#' or edge spaces, got {swarm_id!r}"
+        )
     return swarm_id
 
 
