@@ -210,7 +210,14 @@ def test_close_is_idempotent_and_publish_after_close_is_refused(mesh):
     assert bus.publish(_state(0, 2, [0.0, 0.0, 0.0])) is False
     assert bus.counters()["publish_error"] == 1
     with pytest.raises(ValueError):
-        bus.publish(_state(5, 3, [0.0, 0.0, 0.0]))  # not our id
+        bus.publish(_state(5, 3, [0.0, 0.0, 0.0]))  # not our id: a wiring bug, fail loudly
+
+
+@pytest.mark.timeout(60)
+def test_unencodable_state_is_counted_not_raised(mesh):
+    (bus,) = mesh(BASE_PORT + 42, 1)
+    assert bus.publish(_state(0, 1, [float("nan"), 0.0, 0.0])) is False
+    assert bus.counters()["encode_error"] == 1 and bus.counters()["published"] == 0
 
 
 @pytest.mark.timeout(60)

@@ -24,7 +24,7 @@ from typing import Any
 import zenoh
 
 from companion.bus import keys
-from companion.bus.wire import StateMessage, WireError, decode_state, encode_state
+from companion.bus.wire import StateMessage, WireEncodeError, WireError, decode_state, encode_state
 from companion.control.types import NeighbourState
 from companion.errors import UserError
 
@@ -39,7 +39,8 @@ COUNTER_NAMES = (
     "seq_reset",  # accepted although seq went back: the sender restarted (see SwarmBus docstring)
     "internal_error",  # a bug in our callback, caught so Zenoh's thread survives
     "published",
-    "publish_error",
+    "publish_error",  # not sent: bus closed or zenoh refused
+    "encode_error",  # not sent: our own message was invalid (non-finite value, K too large)
 )
 
 _OFFSET_WINDOW = 32  # samples per neighbour for the clock-offset estimate (~1.6 s at 20 Hz)
@@ -180,10 +181,18 @@ class SwarmBus:
         return self._state_key
 
     def publish(self, msg: StateMessage) -> bool:
-        """Send our state. False (and counted) if the bus is closed or Zenoh refused; encode errors raise (a bug)."""
+        """Send our state; False (and counted) if it was not sent.
+
+        An unencodable message (NaN from a controller, too long a trajectory) is counted as
+        encode_error and not sent rather than raised: a bus hiccup must not stop the flight
+        loop, and neighbours then see us go stale, which is the safe reading."""
         if msg.drone_id != self.drone_id:
             raise ValueError(f"publishing drone {msg.drone_id}'s state on drone {self.drone_id}'s bus")
-        payload = encode_state(msg)
+        try:
+            payload = encode_state(msg)
+        except WireEncodeError:
+            self._count("encode_error")
+            return False
         if self._closed:
             self._count("publish_error")
             return False
