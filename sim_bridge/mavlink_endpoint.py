@@ -83,6 +83,7 @@ class VehicleEndpoint:
         self.telemetry = Telemetry(self.tx, vehicle, geo, lidar, boot_time)
         stagger = (index % 2) * 0.025  # spread vehicles' 20 Hz bursts over the two 40 Hz ticks
         self._streams = {mid: [dt, boot_time + stagger] for mid, dt in DEFAULT_INTERVALS.items()}
+        self._reported = (vehicle.custom_mode, vehicle.armed)  # what the last HEARTBEAT said
 
     def _parser(self) -> mavlink.MAVLink:
         p = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=MAV.MAV_COMP_ID_AUTOPILOT1)
@@ -255,11 +256,21 @@ class VehicleEndpoint:
 
     # ---- outbound ----------------------------------------------------------------------------
     def send_due(self, now: float) -> None:
-        """Send every stream whose time has come (one message per stream per call)."""
+        """Send every stream whose time has come (one message per stream per call).
+
+        A mode or arming change also sends a HEARTBEAT at once (on top of the 1 Hz ones), so a
+        client sees a failsafe within a tick rather than up to a second later.
+        """
+        state = (self.vehicle.custom_mode, self.vehicle.armed)
+        if state != self._reported and MAV.MAVLINK_MSG_ID_HEARTBEAT in self._streams:
+            self.tx.send(self.telemetry.heartbeat(now))
+            self._reported = state
         for mid, slot in self._streams.items():
             dt, due = slot
             if now >= due:
                 self.tx.send(self.telemetry.producers[mid](now))
+                if mid == MAV.MAVLINK_MSG_ID_HEARTBEAT:
+                    self._reported = (self.vehicle.custom_mode, self.vehicle.armed)
                 slot[1] = due + dt if due + dt > now else now + dt  # no catch-up burst after a stall
 
     def _event(self, text: str) -> None:
