@@ -2,7 +2,8 @@
 
 Only the behaviour a companion can observe is modelled (DESIGN.md section 3): arming
 checks, auto-disarm (COM_DISARM_PRFLT, COM_DISARM_LAND), takeoff to an AMSL-derived
-height then Hold, Land with disarm on touchdown, a simple RTL, and Offboard with PX4's
+height then Hold, Land with disarm on touchdown (then Hold, a mode that allows arming
+again, as PX4's user-mode intention does after a landing), a simple RTL, and Offboard with PX4's
 admission rule (setpoints must already stream) and loss failsafe (COM_OF_LOSS_T ->
 Position mode). Mode names are the ones of `companion.link.px4`, so the encoding into
 HEARTBEAT.custom_mode has one implementation. Everything is driven by `step(dt, now)`
@@ -77,7 +78,7 @@ class Setpoint:
 
 # Modes the vehicle can fly while armed (no RC, no mission: manual-style modes are refused).
 _FLYABLE = {"hold", "posctl", "altctl", "takeoff", "land", "rtl", "offboard"}
-_HOLDING = {"hold", "posctl", "altctl"}
+_ARMABLE = _FLYABLE - {"land", "rtl"}  # PX4 refuses to arm in a landing mode
 _PHYSICS_DT = 0.025  # largest integration step, s (the simulator ticks at 40 Hz)
 
 
@@ -166,7 +167,7 @@ class Vehicle:
         if not force:
             if not self.position_fix:
                 return Result.DENIED  # preflight check: no global position
-            if self.mode not in _FLYABLE or (self.mode == "offboard" and not self.stream_ok(now)):
+            if self.mode not in _ARMABLE or (self.mode == "offboard" and not self.stream_ok(now)):
                 return Result.DENIED
         self.armed = True
         self._armed_at = now
@@ -240,6 +241,8 @@ class Vehicle:
                 self._landed_since = None
             elif self.armed and was_airborne and self._descending:
                 self._disarm("landed")
+                self.mode = "hold"
+                self._enter("hold")
             self._mode_progress()
 
     def _failsafes(self, now: float) -> None:

@@ -93,7 +93,17 @@ def test_land_disarms_on_touchdown_and_refuses_disarm_in_flight():
     t = run(v, t, 1.0)
     assert v.landed_state == LandedState.LANDING and -0.75 < v.vel[2] < -0.6
     t = run(v, t, 3.0)
-    assert not v.armed and v.pos[2] == 0.0 and v.landed_state == LandedState.ON_GROUND and v.mode == "land"
+    assert not v.armed and v.pos[2] == 0.0 and v.landed_state == LandedState.ON_GROUND and v.mode == "hold"
+    assert v.arm(t) == Result.ACCEPTED  # ready to fly again
+
+
+def test_no_arming_in_a_landing_mode():
+    v = Vehicle((0.0, 0.0))
+    for mode in ("land", "rtl", "manual"):
+        v.set_mode(mode, 0.0)
+        assert v.arm(0.0) == Result.DENIED and not v.armed
+    v.set_mode("hold", 0.0)
+    assert v.arm(0.0) == Result.ACCEPTED
 
 
 def test_rtl_returns_to_home_and_lands():
