@@ -21,7 +21,7 @@ FLUSH_S = 1.0
 
 
 class TruthLog:
-    """Append-only CSV; `id` is the vehicle's MAVLink system id (index + 1)."""
+    """Append-only CSV; `id` is the vehicle index i (0-based, as drone-i of the SIL; MAVLink system id i + 1)."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
@@ -43,7 +43,7 @@ class TruthLog:
         for i, v in enumerate(vehicles):
             p, vel = v.pos, v.vel
             self._csv.writerow(
-                (f"{t:.3f}", i + 1, f"{p[0]:.3f}", f"{p[1]:.3f}", f"{p[2]:.3f}",
+                (f"{t:.3f}", i, f"{p[0]:.3f}", f"{p[1]:.3f}", f"{p[2]:.3f}",
                  f"{vel[0]:.3f}", f"{vel[1]:.3f}", f"{vel[2]:.3f}", mode_name(v.custom_mode), int(v.armed))
             )
         if t - self._flushed >= FLUSH_S:

@@ -59,7 +59,7 @@ def test_local_origins_differ_global_positions_agree(tmp_path):
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == ["t", "id", "x", "y", "z", "vx", "vy", "vz", "mode", "armed"]
     for i, start in enumerate(STARTS):
-        mine = [r for r in rows if r["id"] == str(i + 1)]
+        mine = [r for r in rows if r["id"] == str(i)]  # vehicle index, 0-based (system id i + 1)
         assert len(mine) >= 10
         last = mine[-1]
         assert abs(float(last["x"]) - start[0]) < 1e-3 and abs(float(last["y"]) - start[1]) < 1e-3
