@@ -49,20 +49,13 @@ class SilOptions:
     swarm_id: str = "sil"
 
 
-def _check_udp_free(port: int, flag: str) -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("0.0.0.0", port))
-        except OSError:
-            raise UserError(f"UDP port {port} is in use (another SITL or SIL?); choose another with {flag}") from None
-
-
-def _check_tcp_free(port: int, flag: str) -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+def _check_port_free(kind: int, port: int, flag: str) -> None:
+    with socket.socket(socket.AF_INET, kind) as s:
         try:
             s.bind(("127.0.0.1", port))
         except OSError:
-            raise UserError(f"TCP port {port} is in use; choose another with {flag}") from None
+            proto = "UDP" if kind == socket.SOCK_DGRAM else "TCP"
+            raise UserError(f"{proto} port {port} is in use (another SITL or SIL?); choose another with {flag}") from None
 
 
 def companion_config(opt: SilOptions, drone_id: int) -> dict:
@@ -121,9 +114,9 @@ class Watch:
 def run_sil(opt: SilOptions) -> dict:
     sc, n = opt.scenario, opt.scenario.swarm.drones
     for i in range(n):
-        _check_udp_free(opt.mavlink_base_port + i, "--mavlink-base-port")
-        _check_udp_free(opt.mavlink_base_port + VEHICLE_PORT_OFFSET + i, "--mavlink-base-port")
-        _check_tcp_free(opt.zenoh_base_port + i, "--zenoh-base-port")
+        _check_port_free(socket.SOCK_DGRAM, opt.mavlink_base_port + i, "--mavlink-base-port")
+        _check_port_free(socket.SOCK_DGRAM, opt.mavlink_base_port + VEHICLE_PORT_OFFSET + i, "--mavlink-base-port")
+        _check_port_free(socket.SOCK_STREAM, opt.zenoh_base_port + i, "--zenoh-base-port")
     (opt.out / "logs").mkdir(parents=True, exist_ok=True)
     (opt.out / "configs").mkdir(parents=True, exist_ok=True)
     truth_path = opt.out / "truth.csv"
