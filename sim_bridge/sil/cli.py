@@ -93,6 +93,8 @@ def _main(argv: list[str] | None = None) -> int:
         )
     )
     print(_summary(metrics, out), flush=True)
+    if metrics["outcome"] == "interrupted":
+        return 130
     return 0 if metrics["success"] else 1
 
 

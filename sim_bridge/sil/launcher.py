@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import socket
 import subprocess
 import threading
@@ -128,6 +129,7 @@ def run_sil(opt: SilOptions) -> dict:
 
     procs = ProcessGroup()
     outcome = "timeout"
+    signal.signal(signal.SIGTERM, _interrupt)
     started = time.monotonic()
     try:
         sim = procs.start(
@@ -158,9 +160,8 @@ def run_sil(opt: SilOptions) -> dict:
                 outcome = f"timeout after {_timeout(sc, opt.timeout_s):.0f} s"
                 break
             time.sleep(POLL_S)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: stop everything, still score what was flown
         outcome = "interrupted"
-        raise
     finally:
         # companions first: each puts its vehicle in hold; then the simulator flushes its log
         procs.stop(names=[f"drone-{i}" for i in range(n)])
@@ -172,6 +173,10 @@ def run_sil(opt: SilOptions) -> dict:
     metrics["wall_time_s"] = round(time.monotonic() - started, 1)
     (opt.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
+
+
+def _interrupt(*_: object) -> None:
+    raise KeyboardInterrupt
 
 
 def _wait_ready(sim: subprocess.Popen, log_path: Path) -> None:

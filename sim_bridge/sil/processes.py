@@ -1,7 +1,10 @@
 """Child processes the launcher owns: started tied to its life, always stopped.
 
-Each child gets PR_SET_PDEATHSIG, so even a launcher killed with SIGKILL leaves no
-orphans; a normal stop is SIGTERM, a grace period, then SIGKILL.
+Each child runs in its own process group, so a Ctrl-C reaches only the launcher,
+which then stops the children in order (companions first, so they can put their
+vehicles in hold, then the simulator). Each child also gets PR_SET_PDEATHSIG, so even
+a launcher killed with SIGKILL leaves no orphans. A stop is SIGTERM, a grace period,
+then SIGKILL.
 """
 
 from __future__ import annotations
@@ -37,7 +40,8 @@ class ProcessGroup:
             err = f
             out = subprocess.PIPE if stdout_pipe else f
         proc = subprocess.Popen(
-            [sys.executable, "-m", module, *args], stdout=out, stderr=err, preexec_fn=_die_with_parent
+            [sys.executable, "-m", module, *args], stdout=out, stderr=err, preexec_fn=_die_with_parent,
+            process_group=0,
         )
         self.procs.append((name, proc))
         return proc
