@@ -52,12 +52,12 @@ class ErcParams(Strict):
 
     k_form: float = Field(default=0.4, ge=0.0, description="formation gain per neighbour, 1/s")
     k_tail: float = Field(default=1.0, ge=0.0, description="tailgating gain, 1/s")
-    w_obs: float = Field(default=8.0, ge=0.0, description="obstacle repulsion weight")
+    w_obs: float = Field(default=0.4, ge=0.0, description="obstacle repulsion weight (authors: 8)")
     c_obs: float = Field(default=0.5, ge=0.0, description="obstacle repulsion strength, m^3/s")
-    w_col: float = Field(default=8.0, ge=0.0, description="neighbour repulsion weight")
+    w_col: float = Field(default=0.5, ge=0.0, description="neighbour repulsion weight (authors: 8)")
     c_col: float = Field(default=2.0, ge=0.0, description="neighbour repulsion strength, m^3/s")
     alert_obstacle: float | None = Field(default=None, gt=0.0, description="obstacle alert radius, m (3r)")
-    alert_neighbour: float | None = Field(default=None, gt=0.0, description="neighbour alert radius, m (3r)")
+    alert_neighbour: float | None = Field(default=None, gt=0.0, description="neighbour alert radius, m (4r)")
     d_ref: float | None = Field(default=None, gt=0.0, description="gap behind the leader in single file, m (5r)")
     lam: float = Field(default=12.0, gt=2.0, description="tailgating when the width <= lam * r")
     exit_band: float = Field(default=0.4, ge=0.0, description="m above lam*r before leaving tailgating")
@@ -65,15 +65,36 @@ class ErcParams(Strict):
     kappa_rise_rate: float = Field(default=0.5, gt=0.0, description="kappa's largest growth rate, 1/s")
     dbscan_eps: float = Field(default=0.4, gt=0.0, description="DBSCAN radius for grouping points, m")
     dbscan_min_samples: int = Field(default=2, ge=1)
+    contact_band: float = Field(default=0.1, ge=0.0, description="obstacle contact = mean of returns this close to the nearest, m")
     k_alt: float = Field(default=1.0, ge=0.0, description="altitude P gain, 1/s")
     max_climb: float = Field(default=1.0, gt=0.0, description="|vz| bound, m/s")
-    track_gap: float = Field(default=1.0, gt=0.0, description="command kept within this of measured velocity, m/s")
+    response_time: float = Field(default=0.3, ge=0.0, description="autopilot velocity time constant, s")
+    lead_time: float = Field(default=0.4, ge=0.0, le=2.0, description="behaviours act on positions this far ahead, s")
+    form_cap: float = Field(default=0.5, ge=0.0, description="formation pull bounded by form_cap * v_ref")
     horizon_steps: int = Field(default=15, ge=1, le=200, description="predicted trajectory length")
     horizon_dt: float = Field(default=0.1, gt=0.0, description="predicted trajectory step, s")
 
 
+def _closest_approach(rel: np.ndarray, rel_vel: np.ndarray, horizon: float) -> np.ndarray:
+    """(k, 2) away-vectors at the closest approach within `horizon` s, moving at rel_vel (constant).
+
+    rel = p_i - q (from the item to the drone), rel_vel = d(rel)/dt. Approaching an
+    item pushes as if already at the closest point ahead: the damping a lagging
+    autopilot needs. Moving past or away pushes as now. A path through the item keeps
+    the current direction, so the push never turns around.
+    """
+    if len(rel) == 0:
+        return rel
+    vv = (rel_vel * rel_vel).sum(axis=1)
+    tau = np.clip(-(rel * rel_vel).sum(axis=1) / np.maximum(vv, 1e-12), 0.0, horizon)
+    out = rel + tau[:, None] * rel_vel
+    through = np.hypot(out[:, 0], out[:, 1]) < 1e-6
+    out[through] = rel[through] / np.maximum(np.hypot(rel[through, 0], rel[through, 1]), 1e-9)[:, None] * 1e-6
+    return out
+
+
 def _repulsion(rel: np.ndarray, alert: float, strength: float) -> np.ndarray:
-    """Sum of c (1/d - 1/r_a)/d^2 along rel/d for the (k, 2) away-vectors rel within r_a."""
+    """Sum of c (1/d - 1/r_a)/d^2 along rel/d over the (k, 2) away-vectors rel closer than r_a."""
     if len(rel) == 0 or strength == 0.0:
         return np.zeros(2)
     d = np.hypot(rel[:, 0], rel[:, 1])
@@ -81,20 +102,30 @@ def _repulsion(rel: np.ndarray, alert: float, strength: float) -> np.ndarray:
     if not near.any():
         return np.zeros(2)
     rel, d = rel[near], d[near]
+    unit = rel / np.maximum(d, 1e-9)[:, None]
     dc = np.maximum(d, _MIN_DIST)
-    unit = np.where(d[:, None] > 1e-9, rel / np.maximum(d, 1e-9)[:, None], 0.0)
     mag = strength * (1.0 / dc - 1.0 / alert) / dc**2
     return (mag[:, None] * unit).sum(axis=0)
 
 
-def _nearest_per_obstacle(rel: np.ndarray, eps: float) -> np.ndarray:
-    """For drone-relative points (k, 2): the nearest point of each obstacle (single-linkage groups at eps)."""
-    if len(rel) <= 1:
-        return rel
+def _obstacle_contacts(points: np.ndarray, away: np.ndarray, eps: float, band: float) -> np.ndarray:
+    """One away-vector per obstacle: `away` (k, 2) are the per-point away-vectors of `points` (k, 2).
+
+    Points are grouped single-linkage at eps (DBSCAN, min_samples 1, so a lone return
+    still counts). The contact is the mean of the group's vectors within `band` of its
+    shortest: on a wall that is the perpendicular foot. The bare nearest return hops
+    between beams under range noise, swinging the push by tens of degrees.
+    """
+    if len(points) <= 1:
+        return away
     with sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
-        labels = DBSCAN(eps=eps, min_samples=1, algorithm="brute").fit(rel).labels_
-    d = np.hypot(rel[:, 0], rel[:, 1])
-    out = [rel[labels == lab][np.argmin(d[labels == lab])] for lab in np.unique(labels)]
+        labels = DBSCAN(eps=eps, min_samples=1, algorithm="brute").fit(points).labels_
+    d = np.hypot(away[:, 0], away[:, 1])
+    out = []
+    for lab in np.unique(labels):
+        members = labels == lab
+        dm = d[members]
+        out.append(away[members][dm <= dm.min() + band].mean(axis=0))
     return np.array(out)
 
 
@@ -121,7 +152,7 @@ class ErcController:
         self.u_ref = u / np.hypot(*u)
         self.offsets = offsets
         self.alert_obstacle = p.alert_obstacle or 3.0 * r
-        self.alert_neighbour = p.alert_neighbour or 3.0 * r
+        self.alert_neighbour = p.alert_neighbour or 4.0 * r
         self.d_ref = p.d_ref or 5.0 * r
         self.width_params = WidthParams(eps=p.dbscan_eps, min_samples=p.dbscan_min_samples)
         self.reconf = Reconfiguration(
@@ -130,30 +161,32 @@ class ErcController:
             ReconfigParams(lam=p.lam, exit_band=p.exit_band, exit_hold_s=p.exit_hold_s, kappa_rise_rate=p.kappa_rise_rate),
         )
         self._last_t: float | None = None
-        self._last_cmd: np.ndarray | None = None  # (2,) horizontal
 
     # -- inputs ------------------------------------------------------------------------------
-    def _neighbours(self, obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-        """Neighbours' (m, 2) positions at obs.t, (m, 2) velocities, (m,) ids; and how many were dropped."""
-        pos, vel, ids, dropped = [], [], [], 0
+    def _neighbours(self, obs: Observation, lead: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+        """Neighbours' (m, 2) positions at obs.t and at obs.t + lead, (m, 2) velocities, (m,) ids; how many were dropped."""
+        now, ahead, vel, ids, dropped = [], [], [], [], 0
         for nb in obs.neighbours:
             if nb.drone_id == self.setup.drone_id:
                 continue
             try:
                 q = np.asarray(nb.position_at(obs.t), dtype=float).reshape(3)
+                q_lead = np.asarray(nb.position_at(obs.t + lead), dtype=float).reshape(3)
                 w = np.asarray(nb.velocity, dtype=float).reshape(3)
             except (ValueError, TypeError, IndexError):
                 dropped += 1
                 continue
-            if not (np.all(np.isfinite(q)) and np.all(np.isfinite(w))):
+            if not (np.all(np.isfinite(q)) and np.all(np.isfinite(q_lead)) and np.all(np.isfinite(w))):
                 dropped += 1
                 continue
-            pos.append(q[:2])
+            now.append(q[:2])
+            ahead.append(q_lead[:2])
             vel.append(w[:2])
             ids.append(nb.drone_id)
-        if not pos:
-            return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, dtype=int), dropped
-        return np.array(pos), np.array(vel), np.array(ids, dtype=int), dropped
+        if not now:
+            empty = np.zeros((0, 2))
+            return empty, empty, empty, np.zeros(0, dtype=int), dropped
+        return np.array(now), np.array(ahead), np.array(vel), np.array(ids, dtype=int), dropped
 
     @staticmethod
     def _points(obs: Observation) -> tuple[np.ndarray, int]:
@@ -171,57 +204,59 @@ class ErcController:
         pos3 = np.asarray(obs.position, dtype=float).reshape(-1)[:3]
         vel3 = np.asarray(obs.velocity, dtype=float).reshape(-1)[:3]
         if len(pos3) < 3 or len(vel3) < 3 or not (np.all(np.isfinite(pos3)) and np.all(np.isfinite(vel3))):
-            return self._fallback(obs, t0, "bad-own-state")
+            return self._fallback(t0, "bad-own-state")
         p, v = pos3[:2], vel3[:2]
         dt = s.dt if self._last_t is None or not 0.0 < obs.t - self._last_t < 1.0 else obs.t - self._last_t
         self._last_t = obs.t
+        lead = prm.lead_time
+        p_lead = p + lead * _clip_norm(v, s.max_speed)
 
-        nbr, nbr_vel, nbr_ids, dropped_nbrs = self._neighbours(obs)
+        nbr, nbr_lead, nbr_vel, nbr_ids, dropped_nbrs = self._neighbours(obs, lead)
         pts, dropped_pts = self._points(obs)
 
         est = estimate_width(p, pts, self.u_ref, s.sensing_range, self.width_params)
         mode, kappa = self.reconf.update(None if est is None else est.width, dt)
 
-        # behaviours
+        # shape behaviour: formation or tailgating, evaluated where the drone will be in `lead` s
         u = self.u_ref
         leader = -1
         if mode == "formation":
             v_des = s.v_ref * u
-            ref = formation_reference(s.drone_id, nbr, nbr_ids, self.offsets, u, kappa)
+            ref = formation_reference(s.drone_id, nbr_lead, nbr_ids, self.offsets, u, kappa)
             if ref is not None:
                 n_slot = int(np.count_nonzero((nbr_ids >= 0) & (nbr_ids < len(self.offsets))))
-                v_des = v_des + prm.k_form * n_slot * (ref - p)
+                v_des = v_des + _clip_norm(prm.k_form * n_slot * (ref - p_lead), prm.form_cap * s.v_ref)
         else:
             k = leader_index(p, nbr, u)
             if k is None:
                 v_des = s.v_ref * u
             else:
                 leader = int(nbr_ids[k])
-                ff = _clip_norm(nbr_vel[k], s.max_speed)
-                v_des = ff + prm.k_tail * (tailgating_reference(nbr[k], u, self.d_ref) - p)
+                ff = float(np.clip(nbr_vel[k] @ u, -s.max_speed, s.max_speed)) * u  # along-track only: lateral jitter must not travel down the file
+                v_des = ff + prm.k_tail * (tailgating_reference(nbr_lead[k], u, self.d_ref) - p_lead)
 
+        # repulsion from the nearest point of each obstacle and from each neighbour
         rel_pts = p - pts
-        if len(rel_pts):
-            near = np.hypot(rel_pts[:, 0], rel_pts[:, 1]) < self.alert_obstacle
-            v_obs = prm.w_obs * _repulsion(_nearest_per_obstacle(rel_pts[near], prm.dbscan_eps), self.alert_obstacle, prm.c_obs)
-        else:
-            v_obs = np.zeros(2)
-        v_col = prm.w_col * _repulsion(p - nbr, self.alert_neighbour, prm.c_col)
+        dist_pts = np.hypot(rel_pts[:, 0], rel_pts[:, 1])
+        near = dist_pts < self.alert_obstacle + lead * s.max_speed
+        v_own = _clip_norm(v, s.max_speed)
+        away = _closest_approach(rel_pts[near], np.broadcast_to(v_own, (int(near.sum()), 2)), lead)
+        contacts = _obstacle_contacts(pts[near], away, prm.dbscan_eps, prm.contact_band)
+        v_obs = prm.w_obs * _repulsion(contacts, self.alert_obstacle, prm.c_obs)
+        nbr_motion = nbr_vel
+        v_col = prm.w_col * _repulsion(_closest_approach(p - nbr, v_own - nbr_motion, lead), self.alert_neighbour, prm.c_col)
         v_des = v_des + v_obs + v_col
 
-        # saturation: acceleration (against the last command), then speed; vertical first
+        # saturation: the change from the measured velocity, then the speed; vertical first
         vz = float(np.clip(prm.k_alt * (s.altitude - pos3[2]), -prm.max_climb, prm.max_climb))
         vz = float(np.clip(vz, -s.max_speed, s.max_speed))
-        base = v if self._last_cmd is None else v + _clip_norm(self._last_cmd - v, prm.track_gap)
-        step = _clip_norm(np.nan_to_num(v_des - base, nan=0.0, posinf=0.0, neginf=0.0), s.max_accel * dt)
-        v_h = _clip_norm(base + step, math.sqrt(max(s.max_speed**2 - vz**2, 0.0)))
-        self._last_cmd = v_h
+        step = np.nan_to_num(v_des - v, nan=0.0, posinf=0.0, neginf=0.0)
+        step = _clip_norm(step, s.max_accel * max(dt, prm.response_time))
+        v_h = _clip_norm(v + step, math.sqrt(max(s.max_speed**2 - vz**2, 0.0)))
         cmd = np.array([v_h[0], v_h[1], vz])
 
         steps = prm.horizon_dt * np.arange(1, prm.horizon_steps + 1)
         traj = pos3[None, :] + steps[:, None] * cmd[None, :]
-        d_obs = float(np.hypot(rel_pts[:, 0], rel_pts[:, 1]).min()) if len(rel_pts) else -1.0
-        d_nbr = float(np.hypot(*(p - nbr).T).min()) if len(nbr) else -1.0
         diag = {
             "width": -1.0 if est is None else est.width,
             "neighbours": float(len(nbr)),
@@ -229,8 +264,10 @@ class ErcController:
             "obstacle_points": float(len(pts)),
             "dropped_points": float(dropped_pts),
             "dropped_neighbours": float(dropped_nbrs),
-            "min_obstacle_distance": d_obs,
-            "min_neighbour_distance": d_nbr,
+            "min_obstacle_distance": float(dist_pts.min()) if len(pts) else -1.0,
+            "min_neighbour_distance": float(np.hypot(*(p - nbr).T).min()) if len(nbr) else -1.0,
+            "obstacle_push": float(np.hypot(*v_obs)),
+            "neighbour_push": float(np.hypot(*v_col)),
         }
         return Decision(
             velocity=cmd,
@@ -243,9 +280,8 @@ class ErcController:
             diagnostics=diag,
         )
 
-    def _fallback(self, obs: Observation, t0: float, why: str) -> Decision:
+    def _fallback(self, t0: float, why: str) -> Decision:
         """Own state unusable: ask to hold still (zero velocity) and say why."""
-        self._last_cmd = None
         return Decision(
             velocity=np.zeros(3),
             trajectory=np.zeros((0, 3)),
