@@ -2,28 +2,37 @@
 
 Each tick the desired horizontal velocity is a sum of behaviours,
     formation mode:  v_ref u_ref + k_f sum_j (p_j - p_i - kappa (delta_j - delta_i)) + v_obs + v_col
-    tailgating mode: v_leader + k_t (p_leader - d_ref u_ref - p_i) + v_obs + v_col
+    tailgating mode: <v_leader, u_ref> u_ref + k_t (p_leader - d_ref u_ref - p_i) + v_obs + v_col
                      (the drone that leads the file: v_ref u_ref + v_obs + v_col)
-then the change from the last command is cut at u_max * dt and the speed at v_max.
+then the change from the measured velocity is cut (u_max) and the speed at v_max.
 Repulsion from each obstacle and each neighbour within its alert radius r_a has
 magnitude c (1/d - 1/r_a) / d^2, away from it. Mode and kappa come from the passage
 width (`width.py`) through the filtered law in `reconfiguration.py`.
 
-Where we differ from the authors' code, and why:
-- Tailgating feeds the leader's velocity forward *instead of* adding migration. The
-  authors add both, which puts the steady-state gap at d_ref - v_ref/k_t (zero with
-  their numbers), so only neighbour repulsion spaced the file.
-- Obstacle repulsion uses the nearest point of each obstacle (points grouped with
-  DBSCAN), as the authors' nearest point per polygon. Summing every lidar return
-  would make the push grow with the beam count.
-- The acceleration cut applies to the previous command, not the measured velocity: a
-  real autopilot tracks a setpoint with lag, and cutting against the measured velocity
-  would throttle the vehicle far below u_max. The command is kept within track_gap of
-  the measured velocity so it cannot wind up when the vehicle does not follow.
-- The defaults are tuned for the thesis drone (r = 0.2 m, 1.2 m pentagon) flown at
-  10 Hz with 0.1-0.2 s of extra latency: a softer formation gain than the authors'
-  (consensus over 4 neighbours multiplies it by 5) and d_ref = 5r, not 3r, so a
-  file keeps clear of the neighbour alert radius.
+Where we differ from the authors' code (ideal plant at 20 Hz), and why: the same
+behaviours must fly a lagging autopilot at 10 Hz with 0.1-0.2 s of link latency.
+- Lead: behaviours act on where things will be in lead_time (0.4 s ~ autopilot
+  response + latency): formation and tailgating errors use p + lead v and the
+  neighbours' shared predictions; repulsion uses the closest approach within
+  lead_time. Without it the steep repulsion bounced drones off the 1 m passage walls.
+- Softer repulsion (w_obs 0.4, w_col 0.5 instead of 8): the authors' profile is ~170 /s
+  stiff in the middle of a 1 m passage, far past what a 10 Hz loop can hold; ours is
+  ~9 /s there and still > 3 m/s at 0.1 m from contact. Neighbour alert radius 4r.
+- One contact per obstacle (returns grouped with DBSCAN, the mean of those near the
+  closest one), like the authors' nearest point per polygon: summing every return
+  would scale the push with the beam count, and the bare nearest return hops between
+  beams under range noise.
+- Tailgating feeds the leader's along-track velocity forward *instead of* adding
+  migration (the authors add both, putting the steady gap at d_ref - v_ref/k_t, zero
+  with their numbers); d_ref = 5r, clear of the neighbour alert radius.
+- The formation pull is bounded by form_cap * v_ref (0.5): a drone out of the passage
+  first slows to wait for the others instead of flying back into the file, which
+  would block it; the gain is per neighbour (k_f 0.4; the authors' 1 times 4
+  neighbours oscillates with the lag).
+- The acceleration cut bounds the command's distance from the measured velocity by
+  u_max * max(dt, response_time): the autopilot closes that gap in about
+  response_time, so the vehicle accelerates at up to u_max without the command
+  winding up when it lags.
 Altitude is held with a bounded P term; yaw is not an output (DESIGN.md section 2).
 """
 
@@ -33,15 +42,13 @@ import math
 import time
 
 import numpy as np
-import sklearn
 from pydantic import Field
-from sklearn.cluster import DBSCAN
 
 from companion.control.formation import formation_width
 from companion.control.reconfiguration import ReconfigParams, Reconfiguration
 from companion.control.references import formation_reference, leader_index, tailgating_reference
 from companion.control.types import ControllerSetup, Decision, Observation
-from companion.control.width import WidthParams, estimate_width
+from companion.control.width import WidthParams, cluster_labels, estimate_width
 from companion.settings import Strict
 
 _MIN_DIST = 0.05  # m: repulsion is evaluated no closer than this, so it stays finite
@@ -118,8 +125,7 @@ def _obstacle_contacts(points: np.ndarray, away: np.ndarray, eps: float, band: f
     """
     if len(points) <= 1:
         return away
-    with sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
-        labels = DBSCAN(eps=eps, min_samples=1, algorithm="brute").fit(points).labels_
+    labels = cluster_labels(points, eps, 1)
     d = np.hypot(away[:, 0], away[:, 1])
     out = []
     for lab in np.unique(labels):

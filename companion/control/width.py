@@ -17,8 +17,11 @@ Clustering choices (see `WidthParams`):
 - a cluster's side is the sign of its mean lateral coordinate, so a wall that curves
   across the travel line (a funnel) stays on one side instead of splitting in two.
 
-DBSCAN on <= 72 points takes about 1 ms (brute-force neighbours, sklearn's input
-validation skipped on our already-checked array).
+DBSCAN on <= 72 points takes about 1 ms. We hand it the distance matrix
+(metric="precomputed"): its own brute-force search goes through threaded BLAS/OpenMP,
+which on a busy 2-core companion computer spiked to 30-40 ms per call; the
+precomputed path stays at 1-2 ms. sklearn's input validation is skipped on our
+already-checked array.
 """
 
 from __future__ import annotations
@@ -43,6 +46,15 @@ class PassageWidth:
     width: float
     left: np.ndarray
     right: np.ndarray
+
+
+def cluster_labels(points: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
+    """DBSCAN labels (-1 = noise) of finite (k, 2) points, single-threaded and allocation-light."""
+    if len(points) == 0:
+        return np.zeros(0, dtype=int)
+    dist = np.hypot(points[:, None, 0] - points[None, :, 0], points[:, None, 1] - points[None, :, 1])
+    with sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
+        return DBSCAN(eps=eps, min_samples=min_samples, metric="precomputed").fit(dist).labels_
 
 
 def lateral(vectors: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
@@ -75,8 +87,7 @@ def estimate_width(
         return None
     pts, rel, dist = pts[keep], rel[keep], dist[keep]
 
-    with sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
-        labels = DBSCAN(eps=prm.eps, min_samples=prm.min_samples, algorithm="brute").fit(rel).labels_
+    labels = cluster_labels(rel, prm.eps, prm.min_samples)
 
     lat = lateral(rel, u)
     side = np.zeros(len(pts))  # +1 left, -1 right, 0 noise
