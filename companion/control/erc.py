@@ -176,8 +176,9 @@ class ErcController:
             if nb.drone_id == self.setup.drone_id:
                 continue
             try:
-                q = np.asarray(nb.position_at(obs.t), dtype=float).reshape(3)
-                q_lead = np.asarray(nb.position_at(obs.t + lead), dtype=float).reshape(3)
+                with np.errstate(all="ignore"):  # inf * 0 in a garbage state: dropped just below
+                    q = np.asarray(nb.position_at(obs.t), dtype=float).reshape(3)
+                    q_lead = np.asarray(nb.position_at(obs.t + lead), dtype=float).reshape(3)
                 w = np.asarray(nb.velocity, dtype=float).reshape(3)
             except (ValueError, TypeError, IndexError):
                 dropped += 1
