@@ -18,7 +18,9 @@ def polygon_edges(polygons: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
-def ray_distances(origin: np.ndarray, angles: np.ndarray, edges: tuple[np.ndarray, np.ndarray], max_range: float) -> np.ndarray:
+def ray_distances(
+    origin: np.ndarray, angles: np.ndarray, edges: tuple[np.ndarray, np.ndarray], max_range: float
+) -> np.ndarray:
     """Distance along each ray (ENU angle from +x, counter-clockwise) to the first edge; inf if none within max_range."""
     a, b = edges
     out = np.full(len(angles), np.inf)

@@ -66,7 +66,9 @@ class Scenario(Strict):
         if self.formation.shape == "custom" and len(self.formation.offsets or []) != n:
             raise ValueError(f"formation.offsets has {len(self.formation.offsets or [])} slots for swarm.drones = {n}")
         if self.swarm.start_positions is not None and len(self.swarm.start_positions) != n:
-            raise ValueError(f"swarm.start_positions has {len(self.swarm.start_positions)} entries for swarm.drones = {n}")
+            raise ValueError(
+                f"swarm.start_positions has {len(self.swarm.start_positions)} entries for swarm.drones = {n}"
+            )
         return self
 
     def with_drones(self, n: int) -> Scenario:

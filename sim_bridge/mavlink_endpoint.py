@@ -102,7 +102,9 @@ class VehicleEndpoint:
                     f"UDP port {self.local[1]} (vehicle {self.sysid}) is already in use: stop the other simulator "
                     f"or PX4 SITL using it, or pick another --base-port"
                 ) from None
-            raise UserError(f"cannot bind UDP {self.local[0]}:{self.local[1]} (vehicle {self.sysid}): {exc.strerror}") from None
+            raise UserError(
+                f"cannot bind UDP {self.local[0]}:{self.local[1]} (vehicle {self.sysid}): {exc.strerror}"
+            ) from None
         s.setblocking(False)
         self.sock = s
 

@@ -27,11 +27,20 @@ class _Parser(argparse.ArgumentParser):
 
 def _args(argv: list[str] | None) -> argparse.Namespace:
     p = _Parser(prog="swarm-sim", description="N simulated PX4 multirotors behind MAVLink 2 over UDP (PX4 SITL ports).")
-    p.add_argument("--vehicles", "-n", type=int, default=None, help="number of vehicles (default: the scenario's swarm.drones)")
+    p.add_argument(
+        "--vehicles", "-n", type=int, default=None, help="number of vehicles (default: the scenario's swarm.drones)"
+    )
     p.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="scenario TOML (default: %(default)s)")
-    p.add_argument("--base-port", type=int, default=OFFBOARD_PORT_BASE, help="vehicle i sends to base+i from base+40+i (default: %(default)s)")
+    p.add_argument(
+        "--base-port",
+        type=int,
+        default=OFFBOARD_PORT_BASE,
+        help="vehicle i sends to base+i from base+40+i (default: %(default)s)",
+    )
     p.add_argument("--truth-log", default=None, help="write ground truth CSV (20 Hz) to this path")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until SIGINT/SIGTERM)")
+    p.add_argument(
+        "--duration", type=float, default=None, help="stop after this many seconds (default: run until SIGINT/SIGTERM)"
+    )
     return p.parse_args(argv)
 
 
@@ -44,7 +53,9 @@ def _main(argv: list[str] | None = None) -> int:
     if n > 64:
         raise UserError(f"--vehicles {n}: at most 64 vehicles (MAVLink system ids and ports)")
     if not 1024 <= a.base_port <= 65535 - VEHICLE_PORT_OFFSET - n:
-        raise UserError(f"--base-port {a.base_port}: must leave room for ports base..base+{VEHICLE_PORT_OFFSET + n - 1} (1024..65535)")
+        raise UserError(
+            f"--base-port {a.base_port}: must leave room for ports base..base+{VEHICLE_PORT_OFFSET + n - 1} (1024..65535)"
+        )
     if a.duration is not None and not a.duration > 0:
         raise UserError(f"--duration {a.duration}: must be a positive number of seconds")
     if n != scenario.swarm.drones:
@@ -53,7 +64,12 @@ def _main(argv: list[str] | None = None) -> int:
         except ValidationError as exc:  # explicit start positions or custom slots for another count
             raise UserError(validation_message(f"--vehicles {n} with {a.scenario}", exc)) from None
 
-    sim = Simulator(scenario, a.base_port, truth_log=a.truth_log, log=lambda text: print(f"swarm-sim: {text}", file=sys.stderr, flush=True))
+    sim = Simulator(
+        scenario,
+        a.base_port,
+        truth_log=a.truth_log,
+        log=lambda text: print(f"swarm-sim: {text}", file=sys.stderr, flush=True),
+    )
     sim.open()
     try:
         for sig in (signal.SIGINT, signal.SIGTERM):

@@ -68,7 +68,15 @@ class Telemetry:
         hdg = int(round(math.degrees(v.heading) * 100.0)) % 36000
         rel_mm = int(round((v.pos[2] - v.home[2]) * 1000.0))
         return self.mav.global_position_int_encode(
-            self._ms(now), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)), rel_mm, _i16(vn), _i16(ve), _i16(vd), hdg
+            self._ms(now),
+            int(round(lat * 1e7)),
+            int(round(lon * 1e7)),
+            int(round(alt * 1000.0)),
+            rel_mm,
+            _i16(vn),
+            _i16(ve),
+            _i16(vd),
+            hdg,
         )
 
     def attitude(self, now: float) -> mavlink.MAVLink_message:
@@ -97,10 +105,21 @@ class Telemetry:
         v = self.v
         lat, lon, alt = self.geo.to_geodetic(v.home)
         return self.mav.home_position_encode(
-            int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+            int(round(lat * 1e7)),
+            int(round(lon * 1e7)),
+            int(round(alt * 1000.0)),
+            0.0,
+            0.0,
+            0.0,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
             time_usec=int((now - self.boot) * 1e6),
         )
 
     def autopilot_version(self, now: float) -> mavlink.MAVLink_message:
         uid = 0x5357_4152_4D00 + self.mav.srcSystem  # stable per vehicle: "SWARM" + system id
-        return self.mav.autopilot_version_encode(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid)
+        return self.mav.autopilot_version_encode(
+            CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid
+        )

@@ -29,7 +29,9 @@ class TruthLog:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file = self.path.open("w", newline="", encoding="utf-8")
         except OSError as exc:
-            raise UserError(f"--truth-log {self.path}: cannot write it ({exc.strerror}); choose a writable path") from None
+            raise UserError(
+                f"--truth-log {self.path}: cannot write it ({exc.strerror}); choose a writable path"
+            ) from None
         self._csv = csv.writer(self._file)
         self._csv.writerow(COLUMNS)
         self._next = 0.0
@@ -43,8 +45,18 @@ class TruthLog:
         for i, v in enumerate(vehicles):
             p, vel = v.pos, v.vel
             self._csv.writerow(
-                (f"{t:.3f}", i, f"{p[0]:.3f}", f"{p[1]:.3f}", f"{p[2]:.3f}",
-                 f"{vel[0]:.3f}", f"{vel[1]:.3f}", f"{vel[2]:.3f}", mode_name(v.custom_mode), int(v.armed))
+                (
+                    f"{t:.3f}",
+                    i,
+                    f"{p[0]:.3f}",
+                    f"{p[1]:.3f}",
+                    f"{p[2]:.3f}",
+                    f"{vel[0]:.3f}",
+                    f"{vel[1]:.3f}",
+                    f"{vel[2]:.3f}",
+                    mode_name(v.custom_mode),
+                    int(v.armed),
+                )
             )
         if t - self._flushed >= FLUSH_S:
             self._file.flush()

@@ -158,7 +158,11 @@ class Vehicle:
     def stream_ok(self, now: float) -> bool:
         """PX4's offboard admission: setpoints arriving at > 2 Hz for about the last second."""
         p = self.params
-        return self._sp is not None and now - self._sp.t <= p.offboard_gap_s and now - self._stream_start >= p.offboard_engage_s
+        return (
+            self._sp is not None
+            and now - self._sp.t <= p.offboard_gap_s
+            and now - self._stream_start >= p.offboard_engage_s
+        )
 
     # ---- commands ------------------------------------------------------------------
     def arm(self, now: float, force: bool = False) -> Result:
@@ -220,7 +224,9 @@ class Vehicle:
         self._event(f"takeoff to z={target_z:.2f}")
         return Result.ACCEPTED
 
-    def velocity_setpoint(self, now: float, vel_enu: np.ndarray, yaw: float | None = None, yaw_rate: float | None = None) -> None:
+    def velocity_setpoint(
+        self, now: float, vel_enu: np.ndarray, yaw: float | None = None, yaw_rate: float | None = None
+    ) -> None:
         """An offboard velocity setpoint; it counts for the stream whatever the current mode."""
         if self._sp is None or now - self._sp.t > self.params.offboard_gap_s:
             self._stream_start = now

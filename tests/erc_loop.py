@@ -123,7 +123,11 @@ def fly(
             )
             dec = ctrl.decide(obs)
             cmds[i] = dec.velocity
-            now.append(NeighbourState(i, t, pos[i].copy(), vel[i].copy(), dec.mode, dec.kappa, dec.trajectory, dec.trajectory_dt))
+            now.append(
+                NeighbourState(
+                    i, t, pos[i].copy(), vel[i].copy(), dec.mode, dec.kappa, dec.trajectory, dec.trajectory_dt
+                )
+            )
             row["mode"].append(dec.mode)
             row["kappa"].append(dec.kappa)
             row["w"].append(dec.diagnostics.get("width", -1.0))

@@ -100,7 +100,9 @@ class Client:
             except KeyError:
                 pass
             self.pump(0.02)
-        raise AssertionError(f"timed out after {timeout} s waiting for {what}; mode {self.mode()}, latest {sorted(self.latest)}")
+        raise AssertionError(
+            f"timed out after {timeout} s waiting for {what}; mode {self.mode()}, latest {sorted(self.latest)}"
+        )
 
     def msg(self, kind: str):  # noqa: ANN201 - a pymavlink message
         return self.latest[kind]

@@ -35,9 +35,19 @@ SCENARIO_MISTAKES = [
     ("wrong type", lambda s: s.replace("speed = 1.0", 'speed = "fast"'), ["mission.speed"]),
     ("out of range", lambda s: s.replace("speed = 1.0", "speed = -1.0"), ["mission.speed", "greater than 0"]),
     ("unknown key", lambda s: s.replace("speed = 1.0", "sped = 1.0"), ["mission.sped", "unknown key"]),
-    ("zero direction", lambda s: s.replace("direction = [1.0, 0.0]", "direction = [0.0, 0.0]"), ["mission.direction", "non-zero"]),
+    (
+        "zero direction",
+        lambda s: s.replace("direction = [1.0, 0.0]", "direction = [0.0, 0.0]"),
+        ["mission.direction", "non-zero"],
+    ),
     ("bad shape", lambda s: s.replace('shape = "pentagon"', 'shape = "circle"'), ["formation.shape"]),
-    ("short polygon", lambda s: s.replace("polygon = [[-8, -2], [0, -2], [0, 1], [5, 2.5], [15, 2.5], [20, -2]]", "polygon = [[0, 0], [1, 1]]"), ["obstacles.0.polygon", "at least 3"]),
+    (
+        "short polygon",
+        lambda s: s.replace(
+            "polygon = [[-8, -2], [0, -2], [0, 1], [5, 2.5], [15, 2.5], [20, -2]]", "polygon = [[0, 0], [1, 1]]"
+        ),
+        ["obstacles.0.polygon", "at least 3"],
+    ),
     ("custom without offsets", lambda s: s.replace('shape = "pentagon"', 'shape = "custom"'), ["offsets"]),
     ("not TOML", lambda s: s.replace("[mission]", "[mission"), ["not valid TOML"]),
 ]
@@ -48,7 +58,9 @@ def test_bad_scenario_one_line(tmp_path: Path, what: str, change, needles: list[
     bad = tmp_path / "bad.toml"
     bad.write_text(change(GOOD_SCENARIO))
     assert bad.read_text() != GOOD_SCENARIO, "the mistake was not applied"
-    assert_one_line_error(run("sim_bridge.sil.cli", "run", str(bad), "--out", str(tmp_path / "out")), str(bad), *needles)
+    assert_one_line_error(
+        run("sim_bridge.sil.cli", "run", str(bad), "--out", str(tmp_path / "out")), str(bad), *needles
+    )
 
 
 def test_unknown_scenario_name_lists_bundled(tmp_path: Path) -> None:
@@ -57,7 +69,9 @@ def test_unknown_scenario_name_lists_bundled(tmp_path: Path) -> None:
 
 
 def test_sil_flag_mistakes(tmp_path: Path) -> None:
-    assert_one_line_error(run("sim_bridge.sil.cli", "run", "--controller", "magic", "--out", str(tmp_path)), "--controller", "erc")
+    assert_one_line_error(
+        run("sim_bridge.sil.cli", "run", "--controller", "magic", "--out", str(tmp_path)), "--controller", "erc"
+    )
     assert_one_line_error(run("sim_bridge.sil.cli", "run", "--drones", "0", "--out", str(tmp_path)), "--drones")
 
 
@@ -71,7 +85,9 @@ def test_sil_port_in_use(tmp_path: Path) -> None:
 
 
 def _good_config(tmp_path: Path) -> dict:
-    opt = SilOptions(scenario=load_scenario(DEFAULT_SCENARIO), scenario_path=DEFAULT_SCENARIO, controller="erc", out=tmp_path)
+    opt = SilOptions(
+        scenario=load_scenario(DEFAULT_SCENARIO), scenario_path=DEFAULT_SCENARIO, controller="erc", out=tmp_path
+    )
     return companion_config(opt, 0)
 
 

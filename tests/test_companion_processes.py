@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -47,7 +46,7 @@ def test_two_companions_share_state_over_zenoh(tmp_path: Path) -> None:
     finally:
         stop(*companions)
         stop(sim)
-    for i, log in enumerate(logs):
+    for log in logs:
         records = flight_log(log)
         assert records[-1]["kind"] == "shutdown", "the companion must flush its log and close on SIGTERM"
         assert records[-1]["bus"].get("accepted", 0) > 0

@@ -98,10 +98,15 @@ def test_a_close_neighbour_pushes_away():
 
 def test_narrow_passage_means_single_file_behind_the_leader():
     walls = np.vstack(
-        [np.column_stack([np.linspace(-1, 3, 41), np.full(41, 2.5)]), np.column_stack([np.linspace(-1, 3, 41), np.full(41, 3.5)])]
+        [
+            np.column_stack([np.linspace(-1, 3, 41), np.full(41, 2.5)]),
+            np.column_stack([np.linspace(-1, 3, 41), np.full(41, 3.5)]),
+        ]
     )
     ctrl = ErcController(SETUP)
-    d = ctrl.decide(obs(velocity=(1.0, 0.0, 0.0), points=walls, neighbours=[nb(1, (1.0, 3.0, 5.0)), nb(2, (-1.0, 3.0, 5.0))]))
+    d = ctrl.decide(
+        obs(velocity=(1.0, 0.0, 0.0), points=walls, neighbours=[nb(1, (1.0, 3.0, 5.0)), nb(2, (-1.0, 3.0, 5.0))])
+    )
     assert d.mode == "tailgating" and d.kappa == 0.0
     assert d.diagnostics["leader_id"] == 1
     assert d.diagnostics["width"] == pytest.approx(1.0, abs=0.05)

@@ -42,7 +42,7 @@ def test_width_oscillating_around_the_threshold_does_not_chatter():
     for k in range(200):
         w = 2.4 + (0.15 if k % 2 else -0.15) + rng.normal(0.0, 0.05)
         modes.append(rc.update(w, DT)[0])
-    switches = sum(a != b for a, b in zip(modes, modes[1:]))
+    switches = sum(a != b for a, b in zip(modes, modes[1:], strict=False))
     assert switches <= 1
     assert modes[-1] == "tailgating"
 

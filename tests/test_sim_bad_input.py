@@ -13,7 +13,9 @@ GOOD_MISSION = 'name = "x"\n[mission]\ndirection = [1.0, 0.0]\nspeed = 1.0\nalti
 
 
 def _run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "sim_bridge.sim_main", *args], capture_output=True, text=True, timeout=30)
+    return subprocess.run(
+        [sys.executable, "-m", "sim_bridge.sim_main", *args], capture_output=True, text=True, timeout=30
+    )
 
 
 def _one_line_error(proc: subprocess.CompletedProcess, *needles: str) -> str:
@@ -54,7 +56,12 @@ def test_port_in_use():
     blocker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     blocker.bind(("127.0.0.1", BASE + 40 + 1))  # vehicle 2's port
     try:
-        line = _one_line_error(_run("--vehicles", "3", "--base-port", str(BASE), "--duration", "1"), str(BASE + 41), "in use", "--base-port")
+        line = _one_line_error(
+            _run("--vehicles", "3", "--base-port", str(BASE), "--duration", "1"),
+            str(BASE + 41),
+            "in use",
+            "--base-port",
+        )
     finally:
         blocker.close()
     assert "vehicle 2" in line
@@ -63,7 +70,12 @@ def test_port_in_use():
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize(
     ("args", "needle"),
-    [(("--vehicles", "0"), "--vehicles"), (("--vehicles", "two"), "--vehicles"), (("--base-port", "80"), "--base-port"), (("--bogus",), "--bogus")],
+    [
+        (("--vehicles", "0"), "--vehicles"),
+        (("--vehicles", "two"), "--vehicles"),
+        (("--base-port", "80"), "--base-port"),
+        (("--bogus",), "--bogus"),
+    ],
     ids=["zero-vehicles", "not-a-number", "low-port", "unknown-flag"],
 )
 def test_bad_flags(args, needle):

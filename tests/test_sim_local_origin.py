@@ -41,10 +41,12 @@ def test_local_origins_differ_global_positions_agree(tmp_path):
     clients = [Client(BASE, 1), Client(BASE + 1, 2)]
     try:
         geo = GeoOrigin(*ORIGIN)
-        for c, start in zip(clients, STARTS):
+        for c, start in zip(clients, STARTS, strict=True):
             wait_first_heartbeat(c)
             c.pump(0.6)
-            c.wait_for("positions", lambda c=c: "LOCAL_POSITION_NED" in c.latest and "GLOBAL_POSITION_INT" in c.latest, 3.0)
+            c.wait_for(
+                "positions", lambda c=c: "LOCAL_POSITION_NED" in c.latest and "GLOBAL_POSITION_INT" in c.latest, 3.0
+            )
             lp, gp = c.msg("LOCAL_POSITION_NED"), c.msg("GLOBAL_POSITION_INT")
             assert math.hypot(lp.x, lp.y) < 0.05 and abs(lp.z) < 0.05, lp
             enu = geo.to_enu(gp.lat * 1e-7, gp.lon * 1e-7, gp.alt * 1e-3)

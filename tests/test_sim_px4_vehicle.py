@@ -45,7 +45,9 @@ def test_px4_flight_sequence(client):
     origin_alt = load_scenario(DEFAULT_SCENARIO).origin.alt_m
     assert c.command(mav.MAV_CMD_NAV_TAKEOFF, *[0.0] * 6, origin_alt + 5.0) == mav.MAV_RESULT_ACCEPTED
     c.wait_for("takeoff mode", lambda: c.mode() == "takeoff", 2.0)
-    c.wait_for("hold at 5 m", lambda: c.mode() == "hold" and abs(c.msg("GLOBAL_POSITION_INT").relative_alt - 5000) < 300, 15.0)
+    c.wait_for(
+        "hold at 5 m", lambda: c.mode() == "hold" and abs(c.msg("GLOBAL_POSITION_INT").relative_alt - 5000) < 300, 15.0
+    )
     c.pump(0.5)
     assert abs(c.msg("GLOBAL_POSITION_INT").relative_alt / 1000.0 - 5.0) < 0.3
     assert c.msg("EXTENDED_SYS_STATE").landed_state == mav.MAV_LANDED_STATE_IN_AIR
@@ -75,7 +77,9 @@ def test_px4_flight_sequence(client):
     assert c.command(mav.MAV_CMD_NAV_LAND) == mav.MAV_RESULT_ACCEPTED
     c.wait_for("land mode", lambda: c.mode() == "land", 2.0)
     c.wait_for("landing state", lambda: c.msg("EXTENDED_SYS_STATE").landed_state == mav.MAV_LANDED_STATE_LANDING, 2.0)
-    c.wait_for("on the ground", lambda: c.msg("EXTENDED_SYS_STATE").landed_state == mav.MAV_LANDED_STATE_ON_GROUND, 12.0)
+    c.wait_for(
+        "on the ground", lambda: c.msg("EXTENDED_SYS_STATE").landed_state == mav.MAV_LANDED_STATE_ON_GROUND, 12.0
+    )
     c.wait_for("disarmed", lambda: not c.armed(), 3.0)
     assert abs(c.msg("GLOBAL_POSITION_INT").relative_alt) < 50
 
@@ -87,7 +91,9 @@ def test_commands_and_junk(client):
     assert c.set_mode("posctl") == mav.MAV_RESULT_ACCEPTED
     assert c.set_mode("hold") == mav.MAV_RESULT_ACCEPTED
     assert c.command(31000) == mav.MAV_RESULT_UNSUPPORTED
-    assert c.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_HOME_POSITION, 200000) == mav.MAV_RESULT_ACCEPTED
+    assert (
+        c.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_HOME_POSITION, 200000) == mav.MAV_RESULT_ACCEPTED
+    )
     c.wait_for("HOME_POSITION stream", lambda: "HOME_POSITION" in c.latest, 2.0)
     assert c.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == mav.MAV_RESULT_ACCEPTED
     c.wait_for("AUTOPILOT_VERSION", lambda: "AUTOPILOT_VERSION" in c.latest, 2.0)
@@ -96,9 +102,19 @@ def test_commands_and_junk(client):
     # junk, truncated packets and commands for other systems are dropped; the link lives on
     raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        good = c.conn.mav.command_long_encode(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(c.conn.mav)
-        other = c.conn.mav.command_long_encode(7, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(c.conn.mav)
-        for junk in (b"\x00" * 40, b"\xfd\xff" + bytes(range(200)), good[:-5], bytes([0xFD]) + good[1:-3] + b"xyz", other):
+        good = c.conn.mav.command_long_encode(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(
+            c.conn.mav
+        )
+        other = c.conn.mav.command_long_encode(7, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(
+            c.conn.mav
+        )
+        for junk in (
+            b"\x00" * 40,
+            b"\xfd\xff" + bytes(range(200)),
+            good[:-5],
+            bytes([0xFD]) + good[1:-3] + b"xyz",
+            other,
+        ):
             raw.sendto(junk, ("127.0.0.1", BASE + 40))
         c.pump(0.5)
         assert not c.armed()

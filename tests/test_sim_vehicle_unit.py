@@ -13,7 +13,9 @@ from sim_bridge.vehicle import LandedState, Result, Vehicle
 DT = 0.025
 
 
-def run(v: Vehicle, t: float, seconds: float, setpoint: tuple[float, float, float] | None = None, yaw: float | None = None) -> float:
+def run(
+    v: Vehicle, t: float, seconds: float, setpoint: tuple[float, float, float] | None = None, yaw: float | None = None
+) -> float:
     """Advance the vehicle, streaming an ENU velocity setpoint at 20 Hz when given; returns the new time."""
     end = t + seconds
     while t < end - 1e-9:
@@ -123,7 +125,9 @@ def test_local_ned_is_relative_to_start():
     assert np.allclose(p, (0.0, 0.0, -4.0), atol=0.1)
 
 
-@pytest.mark.parametrize(("sector", "expected"), [(0, 2.0), (9, 2.0 / math.cos(math.radians(45))), (18, None), (36, None)])
+@pytest.mark.parametrize(
+    ("sector", "expected"), [(0, 2.0), (9, 2.0 / math.cos(math.radians(45))), (18, None), (36, None)]
+)
 def test_lidar_sectors_are_bearings_from_north(sector, expected):
     wall = np.array([[-10.0, 2.0], [10.0, 2.0], [10.0, 2.5], [-10.0, 2.5]])  # 2 m north of the origin
     lid = Lidar([wall], sensing_range=5.0)

@@ -52,7 +52,12 @@ def test_rotated_travel_direction():
 
 def test_walls_behind_are_ignored():
     # a 0.8 m choke that ends just behind the drone, a 3 m corridor ahead
-    polys = [wall(-5.0, -0.1, 1.1), wall(-5.0, -0.1, 1.9, below=False), wall(0.0, 8.0, 0.0), wall(0.0, 8.0, 3.0, below=False)]
+    polys = [
+        wall(-5.0, -0.1, 1.1),
+        wall(-5.0, -0.1, 1.9, below=False),
+        wall(0.0, 8.0, 0.0),
+        wall(0.0, 8.0, 3.0, below=False),
+    ]
     pos = np.array([0.2, 1.5])
     est = estimate_width(pos, scan(pos, polys), np.array([1.0, 0.0]), 3.0)
     assert est is not None and abs(est.width - 3.0) < 0.05

@@ -136,7 +136,9 @@ def test_oversized_payload_and_oversized_trajectory():
     assert OversizedPayload.reason == "oversized"
 
 
-@pytest.mark.parametrize("offset,fmt", [(8, "<d"), (20, "<f"), (36, "<f"), (44, "<f"), (48, "<f"), (56 + 12 * 7 + 4, "<f")])
+@pytest.mark.parametrize(
+    "offset,fmt", [(8, "<d"), (20, "<f"), (36, "<f"), (44, "<f"), (48, "<f"), (56 + 12 * 7 + 4, "<f")]
+)
 @pytest.mark.parametrize("value", [float("nan"), float("inf"), float("-inf")])
 def test_non_finite_numbers_are_malformed(offset, fmt, value):
     data = bytearray(encode_state(_msg(15)))

@@ -51,7 +51,9 @@ def main() -> int:
         # Warm up until the receiver is matched, so start-up does not count as latency.
         while not receiver.arrivals:
             seq += 1
-            sender.publish(StateMessage(0, seq, time.time(), np.zeros(3), np.zeros(3), trajectory=traj, trajectory_dt=0.3))
+            sender.publish(
+                StateMessage(0, seq, time.time(), np.zeros(3), np.zeros(3), trajectory=traj, trajectory_dt=0.3)
+            )
             time.sleep(0.05)
         warm = seq
         period = 1.0 / args.rate

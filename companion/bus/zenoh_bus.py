@@ -72,7 +72,9 @@ def build_config(
         raise BusConfigError(f"bus mode must be 'peer', 'client' or 'router', got {mode!r}")
     for name, eps in (("listen", listen), ("connect", connect)):
         if isinstance(eps, str) or not all(isinstance(e, str) and e for e in eps):
-            raise BusConfigError(f"bus {name} must be a list of endpoint strings like 'tcp/127.0.0.1:7447', got {eps!r}")
+            raise BusConfigError(
+                f"bus {name} must be a list of endpoint strings like 'tcp/127.0.0.1:7447', got {eps!r}"
+            )
     config = zenoh.Config()
     try:
         config.insert_json5("mode", json.dumps(mode))

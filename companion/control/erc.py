@@ -72,7 +72,9 @@ class ErcParams(Strict):
     kappa_rise_rate: float = Field(default=0.5, gt=0.0, description="kappa's largest growth rate, 1/s")
     dbscan_eps: float = Field(default=0.4, gt=0.0, description="DBSCAN radius for grouping points, m")
     dbscan_min_samples: int = Field(default=2, ge=1)
-    contact_band: float = Field(default=0.1, ge=0.0, description="obstacle contact = mean of returns this close to the nearest, m")
+    contact_band: float = Field(
+        default=0.1, ge=0.0, description="obstacle contact = mean of returns this close to the nearest, m"
+    )
     k_alt: float = Field(default=1.0, ge=0.0, description="altitude P gain, 1/s")
     max_climb: float = Field(default=1.0, gt=0.0, description="|vz| bound, m/s")
     response_time: float = Field(default=0.3, ge=0.0, description="autopilot velocity time constant, s")
@@ -164,7 +166,9 @@ class ErcController:
         self.reconf = Reconfiguration(
             r,
             formation_width(offsets),
-            ReconfigParams(lam=p.lam, exit_band=p.exit_band, exit_hold_s=p.exit_hold_s, kappa_rise_rate=p.kappa_rise_rate),
+            ReconfigParams(
+                lam=p.lam, exit_band=p.exit_band, exit_hold_s=p.exit_hold_s, kappa_rise_rate=p.kappa_rise_rate
+            ),
         )
         self._last_t: float | None = None
 
@@ -239,7 +243,9 @@ class ErcController:
                 v_des = s.v_ref * u
             else:
                 leader = int(nbr_ids[k])
-                ff = float(np.clip(nbr_vel[k] @ u, -s.max_speed, s.max_speed)) * u  # along-track only: lateral jitter must not travel down the file
+                ff = (
+                    float(np.clip(nbr_vel[k] @ u, -s.max_speed, s.max_speed)) * u
+                )  # along-track only: lateral jitter must not travel down the file
                 v_des = ff + prm.k_tail * (tailgating_reference(nbr_lead[k], u, self.d_ref) - p_lead)
 
         # repulsion from the nearest point of each obstacle and from each neighbour
@@ -251,7 +257,9 @@ class ErcController:
         contacts = _obstacle_contacts(pts[near], away, prm.dbscan_eps, prm.contact_band)
         v_obs = prm.w_obs * _repulsion(contacts, self.alert_obstacle, prm.c_obs)
         nbr_motion = nbr_vel
-        v_col = prm.w_col * _repulsion(_closest_approach(p - nbr, v_own - nbr_motion, lead), self.alert_neighbour, prm.c_col)
+        v_col = prm.w_col * _repulsion(
+            _closest_approach(p - nbr, v_own - nbr_motion, lead), self.alert_neighbour, prm.c_col
+        )
         v_des = v_des + v_obs + v_col
 
         # saturation: the change from the measured velocity, then the speed; vertical first

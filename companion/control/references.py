@@ -102,7 +102,15 @@ def swarm_references(
     for i in range(n):
         others = [j for j in range(n) if j != i]
         ref = desired_position(
-            "formation" if modes is None else modes[i], pos[i], i, pos[others], others, offsets, u_ref, float(kap[i]), d_ref
+            "formation" if modes is None else modes[i],
+            pos[i],
+            i,
+            pos[others],
+            others,
+            offsets,
+            u_ref,
+            float(kap[i]),
+            d_ref,
         )
         if ref is not None:
             out[i] = ref

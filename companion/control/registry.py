@@ -30,9 +30,7 @@ def make_controller(name: str, setup: ControllerSetup, params: dict | None = Non
     given = dict(params or {})
     unknown = sorted(set(given) - set(model.model_fields))
     if unknown:
-        raise ValueError(
-            f"{name}: unknown parameter {unknown[0]!r}; allowed: {', '.join(sorted(model.model_fields))}"
-        )
+        raise ValueError(f"{name}: unknown parameter {unknown[0]!r}; allowed: {', '.join(sorted(model.model_fields))}")
     try:
         parsed = model.model_validate(given)
     except ValidationError as exc:

@@ -68,7 +68,9 @@ class CompanionConfig(Strict):
         if self.drone_id >= self.swarm.size:
             raise ValueError(f"drone_id {self.drone_id} has no formation slot in a swarm of size {self.swarm.size}")
         if self.formation.shape == "custom" and len(self.formation.offsets or []) != self.swarm.size:
-            raise ValueError(f"formation.offsets has {len(self.formation.offsets or [])} slots for swarm.size = {self.swarm.size}")
+            raise ValueError(
+                f"formation.offsets has {len(self.formation.offsets or [])} slots for swarm.size = {self.swarm.size}"
+            )
         return self
 
 

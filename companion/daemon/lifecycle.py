@@ -9,10 +9,10 @@ never takes offboard back by itself.
 
 from __future__ import annotations
 
-from enum import Enum
+from enum import StrEnum
 
 
-class Phase(str, Enum):
+class Phase(StrEnum):
     CONNECTING = "connecting"
     WAIT_HEALTHY = "wait_healthy"
     WAIT_START = "wait_start"

@@ -270,7 +270,9 @@ class Companion:
         if self.phase in STREAMING:
             result = self.link.set_mode("hold")
             self.log.write("command", what="hold on shutdown", result=result.describe())
-        self.log.write("shutdown", phase=self.phase.value, deadline_misses=self.deadline_misses, bus=self.bus.counters())
+        self.log.write(
+            "shutdown", phase=self.phase.value, deadline_misses=self.deadline_misses, bus=self.bus.counters()
+        )
         self._commands.shutdown(wait=False, cancel_futures=True)
         self.bus.close()
         self.link.close()

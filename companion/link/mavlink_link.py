@@ -57,7 +57,9 @@ class MavlinkLink:
                 url, source_system=source_system, source_component=source_component, autoreconnect=True
             )
         except OSError as exc:
-            raise UserError(f"autopilot.url {url!r}: cannot open ({exc.strerror or exc}); is the port in use?") from None
+            raise UserError(
+                f"autopilot.url {url!r}: cannot open ({exc.strerror or exc}); is the port in use?"
+            ) from None
         self._conn.mav.robust_parsing = True
         self._send_lock = threading.Lock()
         self._state_lock = threading.Lock()

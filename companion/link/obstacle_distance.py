@@ -19,7 +19,7 @@ _UINT16_MAX = 65535
 
 def obstacle_points(msg: object, position_enu: np.ndarray, yaw_enu: float) -> np.ndarray:
     """(M, 2) ENU points the sensor hit, placed around the drone's current position."""
-    distances = np.asarray(getattr(msg, "distances"), dtype=float)
+    distances = np.asarray(msg.distances, dtype=float)
     increment = float(getattr(msg, "increment_f", 0.0) or getattr(msg, "increment", 0))
     if increment <= 0.0 or len(distances) == 0:
         return np.zeros((0, 2))

@@ -26,7 +26,9 @@ class Telemetry:
     lon_deg: float = math.nan
     alt_amsl_m: float = math.nan
     velocity_ned: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    local_ned: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # autopilot's own origin: diagnostics only
+    local_ned: np.ndarray = field(
+        default_factory=lambda: np.full(3, np.nan)
+    )  # autopilot's own origin: diagnostics only
     yaw_ned: float = 0.0  # rad, clockwise from north
     obstacle_at: float = -math.inf
     obstacle: object | None = None  # the last OBSTACLE_DISTANCE message

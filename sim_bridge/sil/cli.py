@@ -80,7 +80,10 @@ def _main(argv: list[str] | None = None) -> int:
     out = args.out or Path("runs") / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     from sim_bridge.sil.launcher import SilOptions, run_sil
 
-    print(f"swarm-sil: flying {scenario.name} with {scenario.swarm.drones} drones ({args.controller}); output in {out}", flush=True)
+    print(
+        f"swarm-sil: flying {scenario.name} with {scenario.swarm.drones} drones ({args.controller}); output in {out}",
+        flush=True,
+    )
     metrics = run_sil(
         SilOptions(
             scenario=scenario,

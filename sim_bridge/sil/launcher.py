@@ -56,7 +56,9 @@ def _check_port_free(kind: int, port: int, flag: str) -> None:
             s.bind(("127.0.0.1", port))
         except OSError:
             proto = "UDP" if kind == socket.SOCK_DGRAM else "TCP"
-            raise UserError(f"{proto} port {port} is in use (another SITL or SIL?); choose another with {flag}") from None
+            raise UserError(
+                f"{proto} port {port} is in use (another SITL or SIL?); choose another with {flag}"
+            ) from None
 
 
 def companion_config(opt: SilOptions, drone_id: int) -> dict:
@@ -144,7 +146,12 @@ def run_sil(opt: SilOptions) -> dict:
         for i in range(n):
             cfg_path = opt.out / "configs" / f"drone-{i}.toml"
             cfg_path.write_text(tomli_w.dumps(companion_config(opt, i)))
-            procs.start(f"drone-{i}", "companion.daemon.main", ["--config", str(cfg_path)], opt.out / "logs" / f"companion-{i}.log")
+            procs.start(
+                f"drone-{i}",
+                "companion.daemon.main",
+                ["--config", str(cfg_path)],
+                opt.out / "logs" / f"companion-{i}.log",
+            )
         watch = Watch(truth_path, sc)
         deadline = started + _timeout(sc, opt.timeout_s)
         while True:
@@ -205,4 +212,3 @@ def _wait_ready(sim: subprocess.Popen, log_path: Path) -> None:
 def _last_line(path: Path) -> str:
     lines = [ln for ln in path.read_text(errors="replace").splitlines() if ln.strip()] if path.exists() else []
     return lines[-1] if lines else "no output"
-

@@ -31,7 +31,9 @@ class ProcessGroup:
         self.procs: list[tuple[str, subprocess.Popen]] = []
         self._logs: list = []
 
-    def start(self, name: str, module: str, args: list[str], log_path: Path | None, stdout_pipe: bool = False) -> subprocess.Popen:
+    def start(
+        self, name: str, module: str, args: list[str], log_path: Path | None, stdout_pipe: bool = False
+    ) -> subprocess.Popen:
         out = subprocess.PIPE if stdout_pipe else None
         err = None
         if log_path is not None:
@@ -40,7 +42,10 @@ class ProcessGroup:
             err = f
             out = subprocess.PIPE if stdout_pipe else f
         proc = subprocess.Popen(
-            [sys.executable, "-m", module, *args], stdout=out, stderr=err, preexec_fn=_die_with_parent,
+            [sys.executable, "-m", module, *args],
+            stdout=out,
+            stderr=err,
+            preexec_fn=_die_with_parent,
             process_group=0,
         )
         self.procs.append((name, proc))
