@@ -76,12 +76,17 @@ def test_sil_flag_mistakes(tmp_path: Path) -> None:
 
 
 @pytest.mark.timeout(60)
-def test_sil_port_in_use(tmp_path: Path) -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("0.0.0.0", 0))
+@pytest.mark.parametrize(
+    "kind,flag", [(socket.SOCK_DGRAM, "--mavlink-base-port"), (socket.SOCK_STREAM, "--zenoh-base-port")]
+)
+def test_sil_port_in_use(tmp_path: Path, kind: int, flag: str) -> None:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        if kind == socket.SOCK_STREAM:
+            s.listen()
         port = s.getsockname()[1]
-        proc = run("sim_bridge.sil.cli", "run", "--mavlink-base-port", str(port), "--out", str(tmp_path))
-    assert_one_line_error(proc, str(port), "--mavlink-base-port")
+        proc = run("sim_bridge.sil.cli", "run", flag, str(port), "--out", str(tmp_path))
+    assert_one_line_error(proc, str(port), flag)
 
 
 def _good_config(tmp_path: Path) -> dict:

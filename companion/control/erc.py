@@ -276,6 +276,7 @@ class ErcController:
             "width": -1.0 if est is None else est.width,
             "neighbours": float(len(nbr)),
             "leader_id": float(leader),
+            "d_ref": self.d_ref,
             "obstacle_points": float(len(pts)),
             "dropped_points": float(dropped_pts),
             "dropped_neighbours": float(dropped_nbrs),

@@ -21,6 +21,8 @@ def _plain(value: Any) -> Any:
         return round(float(value), 4) if np.isfinite(value) else None
     if isinstance(value, np.integer):
         return int(value)
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
     return value
 
 

@@ -209,6 +209,7 @@ class Companion:
             solve_ms=decision.solve_time_s * 1000.0,
             neighbours=[n.drone_id for n in obs.neighbours],
             points=len(points),
+            diag=decision.diagnostics,
         )
 
     def _publish(self, now: float, position, velocity, decision: Decision, tel: Telemetry) -> None:

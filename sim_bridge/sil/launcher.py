@@ -52,6 +52,8 @@ class SilOptions:
 
 def _check_port_free(kind: int, port: int, flag: str) -> None:
     with socket.socket(socket.AF_INET, kind) as s:
+        if kind == socket.SOCK_STREAM:  # a listener blocks the port; connections in TIME_WAIT do not
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind(("127.0.0.1", port))
         except OSError:

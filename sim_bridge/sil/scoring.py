@@ -37,6 +37,7 @@ class ControllerTrace:
     t: np.ndarray
     kappa: np.ndarray
     tailgating: np.ndarray  # bool
+    d_ref: float | None  # the controller's single-file gap, if it reported one
 
     def at(self, t: float) -> tuple[float, bool] | None:
         k = int(np.searchsorted(self.t, t, side="right")) - 1
@@ -47,6 +48,7 @@ class ControllerTrace:
 
 def read_controller_trace(path: Path) -> ControllerTrace | None:
     ts, ks, tg = [], [], []
+    d_ref = None
     if not path.exists():
         return None
     with path.open(encoding="utf-8") as f:
@@ -59,9 +61,10 @@ def read_controller_trace(path: Path) -> ControllerTrace | None:
                 ts.append(rec["t"])
                 ks.append(rec.get("kappa") or 0.0)
                 tg.append(rec.get("ctl_mode") == "tailgating")
+                d_ref = (rec.get("diag") or {}).get("d_ref", d_ref)
     if not ts:
         return None
-    return ControllerTrace(np.array(ts), np.array(ks), np.array(tg))
+    return ControllerTrace(np.array(ts), np.array(ks), np.array(tg), d_ref)
 
 
 def progress(track: TruthTrack, u_ref: np.ndarray) -> np.ndarray:
@@ -146,11 +149,10 @@ def score(
     controller: str,
     traces: list[ControllerTrace | None],
     tau: float = 0.1,
-    d_ref: float | None = None,
 ) -> dict:
     n = track.drones
-    r = scenario.vehicle.radius
-    d_ref = 3.0 * r if d_ref is None else d_ref
+    reported = [tr.d_ref for tr in traces if tr is not None and tr.d_ref is not None]
+    d_ref = reported[0] if reported else 3.0 * scenario.vehicle.radius  # the thesis' d_ref = 3r otherwise
     pairs, walls = collision_events(track, scenario) if len(track.t) else (set(), set())
     a, b, reached = mission_window(track, scenario) if len(track.t) else (0, -1, False)
     flown = b > a
