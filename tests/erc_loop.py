@@ -14,28 +14,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.control.types import Controller, ControllerSetup, NeighbourState, Observation
+from companion.control.types import Controller, ControllerSetup, NeighbourState, Observation, controller_setup
 from companion.geometry import distance_to_edges, polygon_edges, ray_distances
 from companion.scenario import Scenario
 
 
 def setups_for(scenario: Scenario, dt: float = 0.1) -> list[ControllerSetup]:
-    v = scenario.vehicle
-    return [
-        ControllerSetup(
-            drone_id=i,
-            offsets=scenario.offsets(),
-            u_ref=scenario.mission.u_ref,
-            v_ref=scenario.mission.speed,
-            altitude=scenario.mission.altitude,
-            radius=v.radius,
-            sensing_range=v.sensing_range,
-            max_speed=v.max_speed,
-            max_accel=v.max_accel,
-            dt=dt,
-        )
-        for i in range(scenario.swarm.drones)
-    ]
+    n = scenario.swarm.drones
+    return [controller_setup(i, n, scenario.mission, scenario.formation, scenario.vehicle, dt) for i in range(n)]
 
 
 def with_seed(scenario: Scenario, seed: int) -> Scenario:

@@ -11,6 +11,9 @@ from typing import Literal, Protocol
 
 import numpy as np
 
+from companion.control.formation import formation_offsets
+from companion.mission import FormationSpec, MissionSpec, VehicleSpec
+
 Mode = Literal["formation", "tailgating"]
 
 
@@ -74,6 +77,29 @@ class ControllerSetup:
     max_speed: float
     max_accel: float
     dt: float  # control period, s
+
+
+def controller_setup(
+    drone_id: int,
+    size: int,
+    mission: MissionSpec,
+    formation: FormationSpec,
+    vehicle: VehicleSpec,
+    dt: float,
+) -> ControllerSetup:
+    """The setup of drone `drone_id` in a swarm of `size`, from the sections scenarios and configs share."""
+    return ControllerSetup(
+        drone_id=drone_id,
+        offsets=formation_offsets(formation, size),
+        u_ref=mission.u_ref,
+        v_ref=mission.speed,
+        altitude=mission.altitude,
+        radius=vehicle.radius,
+        sensing_range=vehicle.sensing_range,
+        max_speed=vehicle.max_speed,
+        max_accel=vehicle.max_accel,
+        dt=dt,
+    )
 
 
 class Controller(Protocol):

@@ -1,9 +1,14 @@
-"""`swarm-companion`: run one drone of the swarm from its configuration file."""
+"""`swarm-companion`: run one drone of the swarm from its configuration file.
+
+    swarm-companion --config FILE        fly this drone
+    swarm-companion bench NAME [...]     controller benchmarks (e.g. `bench prc`)
+"""
 
 from __future__ import annotations
 
 import argparse
 import signal
+import sys
 
 from companion.errors import UserError, run_cli
 
@@ -21,10 +26,10 @@ def _main(argv: list[str] | None = None) -> int:
 
     cfg = load_config(args.config)
     from companion.control.registry import make_controller
-    from companion.daemon.runner import Companion, controller_setup
+    from companion.daemon.runner import Companion, setup_of
 
     try:
-        controller = make_controller(cfg.controller.name, controller_setup(cfg), cfg.controller.params)
+        controller = make_controller(cfg.controller.name, setup_of(cfg), cfg.controller.params)
     except ValueError as exc:  # an unknown controller or parameter name
         raise UserError(f"{args.config}: controller: {exc}") from None
     companion = Companion(cfg, controller)
@@ -33,8 +38,22 @@ def _main(argv: list[str] | None = None) -> int:
     return companion.run(args.duration)
 
 
+BENCHES = {"prc": "companion.bench.prc"}
+
+
+def _bench(argv: list[str]) -> int:
+    if not argv or argv[0] not in BENCHES:
+        raise UserError(f"bench: name one of {', '.join(BENCHES)} (e.g. swarm-companion bench prc)")
+    import importlib
+
+    return importlib.import_module(BENCHES[argv[0]]).main(argv[1:])
+
+
 def main(argv: list[str] | None = None) -> None:
-    run_cli(lambda: _main(argv))
+    args = sys.argv[1:] if argv is None else argv
+    if args[:1] == ["bench"]:
+        run_cli(lambda: _bench(args[1:]))
+    run_cli(lambda: _main(args))
 
 
 if __name__ == "__main__":

@@ -18,8 +18,8 @@ import numpy as np
 
 from companion.bus.wire import Health, StateMessage
 from companion.bus.zenoh_bus import SwarmBus
-from companion.control.formation import formation_depth, formation_offsets
-from companion.control.types import Controller, ControllerSetup, Decision, Observation
+from companion.control.formation import formation_depth
+from companion.control.types import Controller, ControllerSetup, Decision, Observation, controller_setup
 from companion.daemon.config import CompanionConfig
 from companion.daemon.flight_log import FlightLog
 from companion.daemon.lifecycle import OFFBOARD_EXPECTED, STREAMING, TERMINAL, Phase
@@ -36,18 +36,9 @@ SCAN_MAX_AGE_S = 0.5
 RETRY_S = 1.0
 
 
-def controller_setup(cfg: CompanionConfig) -> ControllerSetup:
-    return ControllerSetup(
-        drone_id=cfg.drone_id,
-        offsets=formation_offsets(cfg.formation, cfg.swarm.size),
-        u_ref=cfg.mission.u_ref,
-        v_ref=cfg.mission.speed,
-        altitude=cfg.mission.altitude,
-        radius=cfg.vehicle.radius,
-        sensing_range=cfg.vehicle.sensing_range,
-        max_speed=cfg.vehicle.max_speed,
-        max_accel=cfg.vehicle.max_accel,
-        dt=1.0 / cfg.controller.rate_hz,
+def setup_of(cfg: CompanionConfig) -> ControllerSetup:
+    return controller_setup(
+        cfg.drone_id, cfg.swarm.size, cfg.mission, cfg.formation, cfg.vehicle, 1.0 / cfg.controller.rate_hz
     )
 
 
@@ -60,7 +51,7 @@ class Companion:
     def __init__(self, cfg: CompanionConfig, controller: Controller):
         self.cfg = cfg
         self.origin = GeoOrigin(cfg.origin.lat_deg, cfg.origin.lon_deg, cfg.origin.alt_m)
-        self.setup = controller_setup(cfg)
+        self.setup = setup_of(cfg)
         self.controller = controller
         self.heading = math.atan2(self.setup.u_ref[1], self.setup.u_ref[0])
         self.log = FlightLog(cfg.log.dir, cfg.drone_id)
