@@ -6,15 +6,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from erc_loop import fly, setups_for, with_seed
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.control.erc import ErcController, ErcParams
-from companion.control.references import swarm_references
 from companion.control.registry import CONTROLLERS, make_controller
 from companion.control.types import NeighbourState, Observation
 from companion.scenario import load_scenario
+from sim_bridge.harness import fly, setups_for, with_seed
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
 PASSAGE = load_scenario(SCENARIOS / "thesis-passage-1.toml")
@@ -159,21 +158,12 @@ def test_command_is_always_finite_and_bounded(pos, vel, pts, nbrs, age):
 # -- closed loop -----------------------------------------------------------------------------
 
 
-def _formation_error(flight, scenario) -> np.ndarray:
-    """Mean over drones of ||p_i - p*_i|| (kappa = 1) per tick."""
-    errs = []
-    for p in flight.positions:
-        ref = swarm_references(p, scenario.offsets(), scenario.mission.u_ref)
-        errs.append(np.linalg.norm(p[:, :2] - ref, axis=1).mean())
-    return np.array(errs)
-
-
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_open_field_forms_the_pentagon_and_reaches_the_goal(seed):
     sc = with_seed(OPEN, seed)
-    flight = fly(sc, ErcController, neighbour_delay=2, command_delay=1)
+    flight = fly(sc, "erc", neighbour_delay=2, command_delay=1)
     assert flight.done, "the swarm did not reach the goal line"
-    err = _formation_error(flight, sc)
+    err = flight.formation_errors().mean(axis=1)  # mean over drones of |p_i - p*_i| (kappa = 1) per tick
     settled = flight.t >= 10.0
     assert err[settled].max() < 0.3
     assert flight.min_separation() > 2 * sc.vehicle.radius
@@ -184,7 +174,7 @@ def _check_passage(flight, sc):
     x = flight.positions[..., 0]
     assert flight.done, "not every drone crossed x = 22"
     assert flight.min_separation() > 2 * r
-    assert flight.min_clearance(sc) > r
+    assert flight.min_clearance() > 0.0  # body clear of the walls
     assert np.any((flight.modes == "tailgating") & (x >= 10.0) & (x <= 15.0))
     shrink = (flight.modes == "formation") & (flight.kappas < 0.99) & (x > -1.0) & (x < 10.0)
     assert shrink.any(), "the formation never shrank in the narrowing"
@@ -197,27 +187,26 @@ def _check_passage(flight, sc):
 @pytest.mark.parametrize("seed", [1, 2, 3, 4])
 def test_passage_1_shrinks_goes_single_file_and_gets_through(seed):
     sc = with_seed(PASSAGE, seed)
-    flight = fly(sc, ErcController)
+    flight = fly(sc, "erc")
     _check_passage(flight, sc)
-    assert flight.travel_time(sc.mission.goal_line, sc.mission.u_ref) < 60.0
+    assert flight.travel_time() < 60.0
 
 
 @pytest.mark.parametrize("seed", [1, 4])
 def test_passage_1_with_a_tick_of_extra_latency_and_range_noise(seed):
     """What the multi-process SIL adds: neighbour states and commands a tick later, noisy ranges."""
-    sc = with_seed(PASSAGE, seed)
-    flight = fly(sc, ErcController, neighbour_delay=2, command_delay=1, range_noise=0.02, seed=seed)
-    _check_passage(flight, sc)
+    flight = fly(PASSAGE, "erc", neighbour_delay=2, command_delay=1, range_noise=0.02, seed=seed)
+    _check_passage(flight, flight.scenario)
 
 
 def test_passage_1_from_a_line_abreast_start():
     starts = [(-7.0, 1.0), (-7.0, 2.0), (-7.0, 3.0), (-7.0, 4.0), (-7.0, 5.0)]
     sc = PASSAGE.model_copy(update={"swarm": PASSAGE.swarm.model_copy(update={"start_positions": starts})})
-    _check_passage(fly(sc, ErcController), sc)
+    _check_passage(fly(sc, "erc"), sc)
 
 
 def test_passage_1_with_custom_params_through_the_registry():
     sc = with_seed(PASSAGE, 2)
-    flight = fly(sc, lambda s: make_controller("erc", s, {"lead_time": 0.5, "d_ref": 1.2}), neighbour_delay=2)
+    flight = fly(sc, "erc", {"lead_time": 0.5, "d_ref": 1.2}, neighbour_delay=2)
     _check_passage(flight, sc)
     assert ErcParams().lead_time != 0.5
