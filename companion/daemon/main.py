@@ -1,7 +1,7 @@
 """`swarm-companion`: run one drone of the swarm from its configuration file.
 
-    swarm-companion --config FILE        fly this drone
-    swarm-companion bench NAME [...]     controller benchmarks (e.g. `bench prc`)
+swarm-companion --config FILE        fly this drone
+swarm-companion bench NAME [...]     controller benchmarks (e.g. `bench prc`)
 """
 
 from __future__ import annotations
