@@ -174,7 +174,7 @@ class Companion:
             neighbours=self.bus.neighbours(time.monotonic(), self.cfg.zenoh.neighbour_timeout_s),
             obstacle_points=points,
         )
-        decision = self.controller.decide(obs)
+        decision = self._decide(obs)
         self._advance(tel, position, self.phase == Phase.MISSION and self._goal_reached(position, obs))
         commanding = self.phase in STREAMING
         if self.phase == Phase.MISSION:
@@ -202,6 +202,21 @@ class Companion:
             points=len(points),
             diag=decision.diagnostics,
         )
+
+    def _decide(self, obs: Observation) -> Decision:
+        """The controller's decision; if it raises, a braking command flagged as a fallback (never no command)."""
+        try:
+            return self.controller.decide(obs)
+        except Exception as exc:  # noqa: BLE001 - a controller bug must not take the vehicle's setpoints away
+            self.log.write("controller_error", error=f"{exc.__class__.__name__}: {exc}")
+            return Decision(
+                velocity=np.zeros(3),
+                trajectory=obs.position[None, :].copy(),
+                trajectory_dt=self.setup.dt,
+                mode="formation",
+                kappa=1.0,
+                status="fallback-exception",
+            )
 
     def _publish(self, now: float, position, velocity, decision: Decision, tel: Telemetry) -> None:
         health = Health.POSITION_OK
