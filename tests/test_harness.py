@@ -1,0 +1,147 @@
+"""The in-process harness itself: plant, lidar, delays, determinism, scoring agreement, command line."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.control.erc import ErcController
+from companion.geometry import polygon_edges, ray_distances
+from companion.scenario import load_scenario
+from sim_bridge import harness
+from sim_bridge.harness import cast_rays, fly, fly_many, plant_step
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
+OPEN = load_scenario(SCENARIOS / "open-field.toml")
+PASSAGE = load_scenario(SCENARIOS / "thesis-passage-1.toml")
+
+
+@pytest.fixture(scope="module")
+def open_flight():
+    return fly(OPEN, "erc", seed=2)
+
+
+def test_vectorised_lidar_matches_the_geometry_module():
+    edges = polygon_edges(PASSAGE.polygons())
+    angles = np.linspace(0.0, 2.0 * np.pi, 72, endpoint=False)
+    origins = np.random.default_rng(0).uniform([-8.0, -1.0, 5.0], [20.0, 7.0, 5.0], (40, 3))
+    got = cast_rays(origins, angles, edges, 3.0)
+    want = np.array([ray_distances(p, angles, edges, 3.0) for p in origins])
+    assert np.array_equal(np.isinf(got), np.isinf(want))
+    assert np.allclose(got[np.isfinite(got)], want[np.isfinite(want)])
+    assert np.isfinite(got).any() and np.isinf(got).any()
+
+
+def test_plant_tracks_first_order_and_bounds_the_acceleration():
+    pos, vel = np.zeros((2, 3)), np.zeros((2, 3))
+    cmd = np.array([[0.5, 0.0, 0.0], [5.0, 0.0, 0.0]])  # a gentle step and one the bound clips
+    h, tau, a_max = 0.002, 0.3, 3.0
+    for _ in range(int(round(tau / h))):
+        prev = vel
+        pos, vel = plant_step(pos, vel, cmd, h, tau, a_max, 4.0)
+        assert np.all(np.linalg.norm(vel - prev, axis=1) <= a_max * h + 1e-12)
+    assert vel[0, 0] == pytest.approx(0.5 * (1.0 - np.exp(-1.0)), abs=2e-3)  # 63 % after one tau
+    assert vel[1, 0] == pytest.approx(a_max * tau, abs=1e-9)  # saturated all the way
+    ideal_p, ideal_v = plant_step(np.zeros((2, 3)), np.zeros((2, 3)), cmd, 0.1, 0.0, a_max, 4.0)
+    assert np.array_equal(ideal_v, cmd) and np.allclose(ideal_p, 0.1 * cmd)
+
+
+def test_erc_in_the_open_reaches_the_goal_and_the_metrics_agree_with_the_track(open_flight):
+    f, sc = open_flight, open_flight.scenario
+    m = f.metrics()
+    assert f.done and m["reached_goal"] and m["success"]
+    assert m["controller"] == "erc" and m["drones"] == 5 and m["scenario"] == "open-field"
+    p = f.track.position[..., :2]
+    # recompute by brute force from the track
+    seps = [np.linalg.norm(p[:, i] - p[:, j], axis=1).min() for i in range(5) for j in range(i + 1, 5)]
+    assert m["min_separation_m"] == pytest.approx(min(seps))
+    first = next(k for k in range(len(f.track.t)) if np.all(p[k, :, 0] >= sc.mission.goal_line))
+    assert m["travel_time_s"] == pytest.approx(f.track.t[first])
+    assert f.travel_time() == pytest.approx(f.track.t[first])
+    assert m["min_obstacle_clearance_m"] is None  # no walls in the open field
+    # the track is every substep, the ticks every 0.1 s, and it stops soon after the goal
+    assert np.allclose(np.diff(f.track.t), 0.02) and np.allclose(np.diff(f.t), 0.1)
+    assert np.array_equal(f.track.position[::5], f.positions)
+    assert f.t[-1] - f.track.t[first] <= 0.6 + 1e-9
+    assert np.all(f.track.mode == "offboard") and f.track.armed.all()
+    # a formed-up pentagon in the open: the helper sees open ticks and a small error there
+    assert f.open_field_mask().sum() > 50
+    assert f.open_field_formation_error() < 0.1
+    assert np.all(f.statuses == "ok") and np.all(f.solve_times > 0.0)
+    assert f.traces[0].d_ref == pytest.approx(1.0) and not f.traces[0].tailgating.any()
+
+
+def test_the_same_seed_flies_the_same_flight(open_flight):
+    again = fly(OPEN, "erc", seed=2, time_limit=5.0)
+    k = len(again.t)
+    assert np.array_equal(again.positions, open_flight.positions[:k])
+    other = fly(OPEN, "erc", seed=3, time_limit=0.2)
+    assert not np.allclose(other.positions[0], open_flight.positions[0])  # another random start
+    noisy = [fly(PASSAGE, "erc", seed=1, range_noise=0.05, time_limit=12.0) for _ in range(2)]
+    assert np.array_equal(noisy[0].positions, noisy[1].positions)
+    clean = fly(PASSAGE, "erc", seed=1, time_limit=12.0)
+    assert not np.array_equal(noisy[0].widths, clean.widths)
+
+
+@pytest.mark.parametrize("delay", [1, 3])
+def test_neighbours_are_seen_delay_ticks_late(monkeypatch, delay):
+    seen: dict[int, list] = {}
+    original = ErcController.decide
+
+    def recording(self, obs):
+        seen.setdefault(self.setup.drone_id, []).append(obs)
+        return original(self, obs)
+
+    monkeypatch.setattr(ErcController, "decide", recording)
+    f = fly(OPEN, "erc", seed=1, neighbour_delay=delay, time_limit=2.0)
+    for k, obs in enumerate(seen[0]):
+        assert obs.t == pytest.approx(f.t[k])
+        if k < delay:
+            assert obs.neighbours == ()
+            continue
+        assert sorted(nb.drone_id for nb in obs.neighbours) == [1, 2, 3, 4]
+        for nb in obs.neighbours:
+            assert nb.t == pytest.approx(f.t[k - delay])
+            assert np.array_equal(nb.position, f.positions[k - delay, nb.drone_id])
+            assert np.array_equal(nb.velocity, f.velocities[k - delay, nb.drone_id])
+            assert nb.trajectory.shape == (15, 3) and nb.trajectory_dt > 0.0
+            assert nb.mode == f.modes[k - delay, nb.drone_id] and nb.kappa == f.kappas[k - delay, nb.drone_id]
+
+
+@pytest.mark.parametrize("delay", [0, 2])
+def test_commands_take_effect_delay_ticks_late(delay):
+    f = fly(OPEN, "erc", seed=1, tau=0.0, command_delay=delay, time_limit=3.0)  # ideal plant: v = command
+    assert np.all(f.velocities[: delay + 1] == 0.0)
+    assert np.array_equal(f.velocities[delay + 1 :], f.commands[: len(f.t) - delay - 1])
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="neighbour_delay"):
+        fly(OPEN, "erc", neighbour_delay=0)
+    with pytest.raises(ValueError, match="unknown controller"):
+        fly(OPEN, "nope")
+
+
+def test_a_process_pool_flies_the_same_flights(open_flight):
+    flights = fly_many(OPEN, "erc", [2, 1], workers=2, time_limit=4.0)
+    assert np.array_equal(flights[0].positions, open_flight.positions[: len(flights[0].t)])
+    assert flights[1].scenario.swarm.seed == 1
+    assert flights[0]._metrics is not None  # scored in the worker
+
+
+def test_command_line_prints_a_line_per_seed_and_a_summary(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        harness.main(["open-field", "--controller", "erc", "--seeds", "1-2", "--workers", "1"])
+    out = capsys.readouterr().out.strip().splitlines()
+    assert exit_.value.code == 0
+    assert [line.split()[0] for line in out] == ["seed=1", "seed=2", "summary"]
+    assert "success=True" in out[0] and "success 2/2" in out[2]
+
+
+def test_command_line_bad_controller_is_one_line(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        harness.main(["open-field", "--controller", "mpc9000"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exit_.value.code == 2 and len(err) == 1 and "mpc9000" in err[0]
