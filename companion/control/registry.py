@@ -12,12 +12,14 @@ from typing import Any
 from pydantic import BaseModel, ValidationError
 
 from companion.control.erc import ErcController, ErcParams
+from companion.control.prc import PrcController, PrcParams
 from companion.control.types import Controller, ControllerSetup
 from companion.settings import validation_message
 
 # name -> (parameter model, factory)
 _FACTORIES: dict[str, tuple[type[BaseModel], Callable[[ControllerSetup, Any], Controller]]] = {
     "erc": (ErcParams, ErcController),
+    "prc": (PrcParams, PrcController),
 }
 CONTROLLERS: tuple[str, ...] = tuple(_FACTORIES)
 

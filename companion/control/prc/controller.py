@@ -1,0 +1,416 @@
+"""PRC: predictive reconfiguration control (thesis chapter 4), one drone's MPC.
+
+Each tick: check the inputs, estimate the passage width (DBSCAN, `width.py`), update
+mode and kappa (`reconfiguration.py`), build the reference trajectory from the
+neighbours' shared predictions shifted by their age (`references.py`), reduce the
+lidar scan to the nearest return per angular sector, solve the NLP of `problem.py`
+warm-started from the previous plan shifted by the elapsed time, and send the first
+predicted velocity.
+
+Where we go beyond the thesis, and why:
+- A wall that faces the drone inside its own corridor ahead ("blocked") counts as a
+  passage no wider than lambda*r, so the drone goes single file even when it sees
+  only that one wall: the authors' drones above the 1 m gap of passage 2 saw a single
+  wall, kept their formation and flew into it. A wall is facing when its returns near
+  the corridor run more across u_ref than along it (a passage's side walls do not).
+- Obstacle avoidance does not depend on the mode or the width: the clearance penalty
+  (`problem.r_clearance`) acts on every drone every tick, with symmetric acceleration
+  bounds so it can brake (the authors bounded x-acceleration to >= 0).
+- The measured velocity is clipped to v_max before the solve, so the bounds are
+  always feasible (u = 0 keeps |v|); an answer that is still not usable, or a solve
+  past its time budget, is replaced by the previous plan shifted in time (if recent)
+  or by braking at u_max, flagged "fallback-..." in the Decision's status.
+Altitude is held with a bounded P term, as in ERC; yaw is not an output.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from pydantic import Field
+
+from companion.control.formation import formation_width, offsets_enu
+from companion.control.prc.problem import Dims, Problem, build_problem
+from companion.control.prc.solver import DEFAULT_VARIANT, VARIANTS, PrcSolver
+from companion.control.reconfiguration import ReconfigParams, Reconfiguration
+from companion.control.references import formation_reference, leader_index, tailgating_reference
+from companion.control.types import ControllerSetup, Decision, Observation
+from companion.control.width import WidthParams, cluster_labels, estimate_width, lateral
+from companion.settings import Strict
+
+_PROBLEMS: dict[Dims, Problem] = {}  # symbolic problems are immutable; built once per size per process
+
+
+def _problem(dims: Dims) -> Problem:
+    if dims not in _PROBLEMS:
+        _PROBLEMS[dims] = build_problem(dims)
+    return _PROBLEMS[dims]
+
+
+class PrcParams(Strict):
+    """PRC tuning. Weights start from the authors' (W_sep 2, W_dir 1, W_nav 5, W_u 0.4, W_obs 5, W_col 2)."""
+
+    w_track: float = Field(default=2.0, ge=0.0, description="J_t tracking weight")
+    w_speed: float = Field(default=5.0, ge=0.0, description="J_s speed weight")
+    w_dir: float = Field(default=1.0, ge=0.0, description="J_d direction weight")
+    w_obs: float = Field(default=5.0, ge=0.0, description="J_o logistic obstacle weight")
+    w_col: float = Field(default=2.0, ge=0.0, description="J_i inter-agent weight")
+    w_u: float = Field(default=0.4, ge=0.0, description="J_u effort weight")
+    w_clear: float = Field(default=2000.0, ge=0.0, description="J_c clearance penalty weight (hard-ish)")
+    alpha: float = Field(default=4.0, gt=0.0, description="logistic steepness, 1/m")
+    beta: float = Field(default=3.0, gt=2.0, description="inter-agent cost within beta * r")
+    margin_obstacle: float = Field(default=0.15, ge=0.0, description="clearance kept beyond r from obstacles, m")
+    margin_neighbour: float = Field(default=0.15, ge=0.0, description="clearance kept beyond 2r from neighbours, m")
+    d_ref: float | None = Field(default=None, gt=0.0, description="gap behind the leader in single file, m (4r)")
+    horizon_steps: int = Field(default=15, ge=2, le=60, description="P")
+    step: float = Field(default=0.3, gt=0.0, le=2.0, description="prediction step, s")
+    max_neighbours: int = Field(default=6, ge=1, le=32, description="neighbour slots in the NLP")
+    max_points: int = Field(default=16, ge=4, le=72, description="obstacle points (angular sectors) in the NLP")
+    lam: float = Field(default=12.0, gt=2.0, description="tailgating when the width <= lam * r")
+    exit_band: float = Field(default=0.4, ge=0.0, description="m above lam*r before leaving tailgating")
+    exit_hold_s: float = Field(default=0.5, ge=0.0, description="the wide passage must hold this long, s")
+    kappa_rise_rate: float = Field(default=0.5, gt=0.0, description="kappa's largest growth rate, 1/s")
+    dbscan_eps: float = Field(default=0.4, gt=0.0)
+    dbscan_min_samples: int = Field(default=2, ge=1)
+    block_range: float = Field(default=2.5, ge=0.0, description="a facing wall this far ahead in the corridor blocks")
+    block_corridor: float | None = Field(default=None, gt=0.0, description="corridor half-width, m (r + 0.15)")
+    k_alt: float = Field(default=1.0, ge=0.0, description="altitude P gain, 1/s")
+    max_climb: float = Field(default=1.0, gt=0.0, description="|vz| bound, m/s")
+    solver: str = Field(default=DEFAULT_VARIANT, description="solver variant (see prc.solver.VARIANTS)")
+    time_budget_s: float = Field(default=0.05, gt=0.0, description="a slower solve is replaced by the fallback")
+    plan_max_age_s: float = Field(default=0.6, ge=0.0, description="the previous plan is reused this long at most")
+
+
+class PrcController:
+    """One drone's PRC. State across ticks: mode filter, previous plan (warm start, fallback)."""
+
+    name = "prc"
+
+    def __init__(self, setup: ControllerSetup, params: PrcParams | None = None) -> None:
+        offsets = np.asarray(setup.offsets, dtype=float)
+        if offsets.ndim != 2 or offsets.shape[1] != 2 or not 0 <= setup.drone_id < len(offsets):
+            raise ValueError(f"drone_id {setup.drone_id} has no slot in offsets of shape {offsets.shape}")
+        u = np.asarray(setup.u_ref, dtype=float)[:2]
+        if not np.all(np.isfinite(u)) or np.hypot(*u) < 1e-9:
+            raise ValueError("u_ref must be a finite non-zero 2-D vector")
+        self.setup = setup
+        self.params = prm = params or PrcParams()
+        if prm.solver not in VARIANTS:
+            raise ValueError(f"prc: unknown solver {prm.solver!r}; allowed: {', '.join(VARIANTS)}")
+        r = setup.radius
+        self.u_ref = u / np.hypot(*u)
+        self.offsets = offsets
+        self.slots = offsets_enu(offsets, self.u_ref)
+        self.d_ref = prm.d_ref or 4.0 * r
+        self.corridor = prm.block_corridor or r + 0.15
+        self.width_params = WidthParams(eps=prm.dbscan_eps, min_samples=prm.dbscan_min_samples)
+        self.reconf = Reconfiguration(
+            r,
+            formation_width(offsets),
+            ReconfigParams(
+                lam=prm.lam,
+                exit_band=prm.exit_band,
+                exit_hold_s=prm.exit_hold_s,
+                kappa_rise_rate=prm.kappa_rise_rate,
+            ),
+        )
+        self.dims = Dims(prm.horizon_steps, prm.max_neighbours, prm.max_points)
+        self.problem = _problem(self.dims)
+        self.solver = PrcSolver(self.problem, prm.solver)
+        self.layout = self.problem.layout
+        P = prm.horizon_steps
+        self._u = np.zeros((2, P))  # previous plan's accelerations
+        self._plan_t: float | None = None  # when the previous plan was made
+        self._plan_pos = np.zeros((0, 2))  # its positions at plan_t + (k+1) h
+        self._plan_vel = np.zeros((0, 2))
+        self._last_t: float | None = None
+        self._fixed = {
+            "h": prm.step,
+            "v_ref": setup.v_ref,
+            "v_max": setup.max_speed,
+            "u_max": setup.max_accel,
+            "radius": r,
+            "w_t": prm.w_track,
+            "w_s": prm.w_speed,
+            "w_d": prm.w_dir,
+            "w_o": prm.w_obs,
+            "w_i": prm.w_col,
+            "w_u": prm.w_u,
+            "w_c": prm.w_clear,
+            "alpha": prm.alpha,
+            "beta": prm.beta,
+            "margin_obstacle": prm.margin_obstacle,
+            "margin_neighbour": prm.margin_neighbour,
+            "u_dir": self.u_ref,
+        }
+
+    # -- inputs ------------------------------------------------------------------------------
+    def _neighbours(self, obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """(m, P+1, 2) neighbours' positions at t + k h (k = 0..P), (m,) ids, (m,) tailgating flags; dropped count."""
+        P, h = self.params.horizon_steps, self.params.step
+        times = obs.t + h * np.arange(P + 1)
+        preds, ids, tail, dropped = [], [], [], 0
+        for nb in obs.neighbours:
+            if nb.drone_id == self.setup.drone_id:
+                continue
+            try:
+                with np.errstate(all="ignore"):
+                    path = np.array([np.asarray(nb.position_at(float(tk)), dtype=float).reshape(3)[:2] for tk in times])
+            except (ValueError, TypeError, IndexError, AttributeError):
+                dropped += 1
+                continue
+            if not np.all(np.isfinite(path)) or np.abs(path).max() > 1e6:
+                dropped += 1
+                continue
+            preds.append(path)
+            ids.append(int(nb.drone_id))
+            tail.append(nb.mode == "tailgating")
+        if not preds:
+            return np.zeros((0, P + 1, 2)), np.zeros(0, dtype=int), np.zeros(0, dtype=bool), dropped
+        return np.array(preds), np.array(ids, dtype=int), np.array(tail, dtype=bool), dropped
+
+    @staticmethod
+    def _points(obs: Observation) -> tuple[np.ndarray, int]:
+        try:
+            pts = np.asarray(obs.obstacle_points, dtype=float).reshape(-1, 2)
+        except (ValueError, TypeError):
+            return np.zeros((0, 2)), -1
+        ok = np.all(np.isfinite(pts), axis=1) & np.all(np.abs(pts) < 1e6, axis=1)
+        return pts[ok], int(len(pts) - ok.sum())
+
+    def _sector_points(self, p: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        """The nearest return in each of max_points angular sectors around p, within the sensing range."""
+        if len(pts) == 0:
+            return pts
+        rel = pts - p
+        d = np.hypot(rel[:, 0], rel[:, 1])
+        keep = d <= self.setup.sensing_range
+        if not keep.any():
+            return np.zeros((0, 2))
+        rel, d, pts = rel[keep], d[keep], pts[keep]
+        m = self.params.max_points
+        sector = np.floor((np.arctan2(rel[:, 1], rel[:, 0]) + math.pi) / (2 * math.pi) * m).astype(int) % m
+        order = np.lexsort((d, sector))
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = sector[order][1:] != sector[order][:-1]
+        return pts[order[first]]
+
+    def _blocked(self, p: np.ndarray, pts: np.ndarray) -> bool:
+        """A wall that faces the drone (runs across u_ref) inside its corridor within block_range ahead."""
+        if len(pts) < 2 or self.params.block_range <= 0.0:
+            return False
+        rel = pts - p
+        along = rel @ self.u_ref
+        lat = lateral(rel, self.u_ref)
+        ahead = (
+            (along > 0.0)
+            & (along < self.params.block_range)
+            & (np.hypot(rel[:, 0], rel[:, 1]) <= self.setup.sensing_range)
+        )
+        hit = ahead & (np.abs(lat) < self.corridor)
+        if not hit.any():
+            return False
+        # the surface around the nearest hit: returns of its DBSCAN cluster within 0.6 m of it
+        near = ahead & (np.hypot(*(pts - pts[hit][np.argmin(along[hit])]).T) < 0.6)
+        local = rel[near]
+        if len(local) < 2:
+            return True  # a lone return in the way: treat as blocking, the cheap side of the error
+        labels = cluster_labels(local, self.params.dbscan_eps, 1)
+        local = local[labels == labels[np.argmin(local @ self.u_ref)]]
+        spread = local - local.mean(axis=0)
+        if len(local) < 2:
+            return True
+        cov = spread.T @ spread
+        w, v = np.linalg.eigh(cov)
+        tangent = v[:, 1]
+        return abs(float(tangent @ self.u_ref)) < math.cos(math.radians(45.0))
+
+    # -- the tick ----------------------------------------------------------------------------
+    def decide(self, obs: Observation) -> Decision:
+        t0 = time.perf_counter()
+        s, prm = self.setup, self.params
+        try:
+            pos3 = np.asarray(obs.position, dtype=float).reshape(-1)[:3]
+            vel3 = np.asarray(obs.velocity, dtype=float).reshape(-1)[:3]
+            t = float(obs.t)
+        except (ValueError, TypeError):
+            return self._fallback(t0, 0.0, np.zeros(3), np.zeros(3), "fallback-bad-own-state", {})
+        if len(pos3) < 3 or len(vel3) < 3 or not (np.all(np.isfinite(pos3)) and np.all(np.isfinite(vel3))):
+            return self._fallback(t0, t if math.isfinite(t) else 0.0, None, None, "fallback-bad-own-state", {})
+        if not math.isfinite(t):
+            return self._fallback(t0, 0.0, pos3, vel3, "fallback-bad-time", {})
+        p, v = pos3[:2], vel3[:2]
+        dt = s.dt if self._last_t is None or not 0.0 < t - self._last_t < 1.0 else t - self._last_t
+        self._last_t = t
+
+        nbr, ids, tail, dropped_nbrs = self._neighbours(obs)
+        pts, dropped_pts = self._points(obs)
+
+        est = estimate_width(p, pts, self.u_ref, s.sensing_range, self.width_params)
+        width = None if est is None else est.width
+        blocked = self._blocked(p, pts)
+        w_eff = width
+        if blocked:
+            w_eff = min(width if width is not None else math.inf, self.reconf.enter_width)
+        mode, kappa = self.reconf.update(w_eff, dt)
+
+        # reference trajectory p*_i at t + k h, k = 1..P
+        P = prm.horizon_steps
+        ref = np.zeros((P, 2))
+        has_ref = 0.0
+        leader = -1
+        if len(ids):
+            if mode == "formation":
+                ok = (ids >= 0) & (ids < len(self.offsets))
+                c = formation_reference(s.drone_id, np.zeros((len(ids), 2)), ids, self.offsets, self.u_ref, kappa)
+                if c is not None and ok.any():
+                    ref = nbr[ok, 1:].mean(axis=0) + c
+                    has_ref = 1.0
+            else:
+                k = leader_index(p, nbr[:, 0], self.u_ref)
+                if k is not None:
+                    leader = int(ids[k])
+                    ref = nbr[k, 1:] + tailgating_reference(np.zeros(2), self.u_ref, self.d_ref)
+                    has_ref = 1.0
+
+        # neighbours in the NLP: the nearest max_neighbours over the horizon
+        N, M = prm.max_neighbours, prm.max_points
+        nbr_block = np.zeros((2 * N, P))
+        nbr_mask = np.zeros(N)
+        if len(ids):
+            closest = np.argsort(np.hypot(*(nbr[:, :, :] - p).transpose(2, 0, 1)).min(axis=1))[:N]
+            for slot, j in enumerate(closest):
+                nbr_block[2 * slot : 2 * slot + 2] = nbr[j, 1:].T
+                nbr_mask[slot] = 1.0
+        sec = self._sector_points(p, pts)
+        pts_block = np.zeros((2, M))
+        pts_mask = np.zeros(M)
+        pts_block[:, : len(sec)] = sec.T
+        pts_mask[: len(sec)] = 1.0
+        pts_block[:, len(sec) :] = (p + 1e3)[:, None]  # far away: inert even where unmasked terms read them
+
+        v_clip = v * min(1.0, s.max_speed / max(float(np.hypot(*v)), 1e-9))
+        values = dict(self._fixed)
+        values.update(
+            has_ref=has_ref,
+            x0=np.concatenate([p, v_clip]),
+            p_ref=ref.T,
+            nbr=nbr_block,
+            nbr_mask=nbr_mask,
+            pts=pts_block,
+            pts_mask=pts_mask,
+        )
+        pvec = self.layout.pack(values)
+        guess = self._shifted_u(t)
+        res = self.solver.solve(pvec, guess)
+
+        diag = {
+            "width": -1.0 if width is None else width,
+            "blocked": float(blocked),
+            "neighbours": float(len(ids)),
+            "leader_id": float(leader),
+            "d_ref": self.d_ref,
+            "has_ref": has_ref,
+            "obstacle_points": float(len(pts)),
+            "sector_points": float(len(sec)),
+            "dropped_points": float(dropped_pts),
+            "dropped_neighbours": float(dropped_nbrs),
+            "min_obstacle_distance": float(np.hypot(*(pts - p).T).min()) if len(pts) else -1.0,
+            "min_neighbour_distance": float(np.hypot(*(nbr[:, 0] - p).T).min()) if len(ids) else -1.0,
+            "nlp_time_s": res.solve_time_s,
+            "cost": res.cost if math.isfinite(res.cost) else -1.0,
+        }
+        if not res.ok or res.solve_time_s > prm.time_budget_s:
+            why = res.why if not res.ok else "overrun"
+            if res.ok:
+                self._u = res.u  # too late for this tick, still the best warm start for the next
+            return self._fallback(t0, t, pos3, vel3, f"fallback-{why}", diag)
+
+        pos, vel = self.problem.trajectory(res.u.T.ravel(), pvec)
+        pos, vel = np.asarray(pos).T, np.asarray(vel).T  # (P, 2)
+        self._u, self._plan_t, self._plan_pos, self._plan_vel = res.u, t, pos, vel
+        return self._decision(t0, pos3, vel[0], pos, mode, kappa, "ok", diag)
+
+    # -- helpers -----------------------------------------------------------------------------
+    def _shifted_u(self, t: float) -> np.ndarray:
+        """The previous plan's accelerations advanced by the time since it was made (last one held)."""
+        if self._plan_t is None or not 0.0 <= t - self._plan_t <= self.params.plan_max_age_s * 4:
+            return np.zeros_like(self._u)
+        P, h = self.params.horizon_steps, self.params.step
+        src = h * np.arange(P)
+        at = np.clip(src + (t - self._plan_t), 0.0, src[-1])
+        return np.array([np.interp(at, src, self._u[a]) for a in range(2)])
+
+    def _vertical(self, z: float) -> float:
+        prm = self.params
+        return float(
+            np.clip(
+                prm.k_alt * (self.setup.altitude - z),
+                -min(prm.max_climb, self.setup.max_speed),
+                min(prm.max_climb, self.setup.max_speed),
+            )
+        )
+
+    def _decision(
+        self,
+        t0: float,
+        pos3: np.ndarray,
+        v_h: np.ndarray,
+        path: np.ndarray,
+        mode: str,
+        kappa: float,
+        status: str,
+        diag: dict[str, float],
+    ) -> Decision:
+        s = self.setup
+        vz = self._vertical(float(pos3[2]))
+        limit = math.sqrt(max(s.max_speed**2 - vz**2, 0.0))
+        n = float(np.hypot(*v_h))
+        if not math.isfinite(n):
+            v_h, n = np.zeros(2), 0.0
+        if n > limit:
+            v_h = v_h * (limit / n)
+        traj = np.column_stack([path, np.full(len(path), s.altitude)])
+        if not np.all(np.isfinite(traj)):
+            traj = np.zeros((0, 3))
+        return Decision(
+            velocity=np.array([v_h[0], v_h[1], vz]),
+            trajectory=traj,
+            trajectory_dt=self.params.step,
+            mode=mode,  # type: ignore[arg-type]
+            kappa=float(kappa),
+            status=status,
+            solve_time_s=time.perf_counter() - t0,
+            diagnostics=diag,
+        )
+
+    def _fallback(
+        self, t0: float, t: float, pos3: np.ndarray | None, vel3: np.ndarray | None, why: str, diag: dict[str, float]
+    ) -> Decision:
+        """No fresh plan: follow the previous one shifted in time if recent, else brake at u_max."""
+        prm, s = self.params, self.setup
+        P, h = prm.horizon_steps, prm.step
+        mode, kappa = self.reconf.mode, self.reconf.kappa
+        if pos3 is None or vel3 is None:  # own state unusable: ask to hold still
+            return Decision(np.zeros(3), np.zeros((0, 3)), h, mode, kappa, why, time.perf_counter() - t0, diag)
+        age = t - self._plan_t if self._plan_t is not None else math.inf
+        if 0.0 <= age <= prm.plan_max_age_s and len(self._plan_pos):
+            times = h * np.arange(1, P + 1)
+            at = age + times
+            path = np.column_stack([np.interp(at, times, self._plan_pos[:, a]) for a in range(2)])
+            beyond = at > times[-1]
+            path[beyond] += (at[beyond] - times[-1])[:, None] * self._plan_vel[-1]
+            v_cmd = np.array([np.interp(age + h, times, self._plan_vel[:, a]) for a in range(2)])
+            return self._decision(t0, pos3, v_cmd, path, mode, kappa, why + "-plan", diag)
+        # brake: the velocity shrinks by u_max per second along the current direction
+        v = vel3[:2] * min(1.0, s.max_speed / max(float(np.hypot(*vel3[:2])), 1e-9))
+        speed = float(np.hypot(*v))
+        unit = v / speed if speed > 1e-9 else np.zeros(2)
+        times = h * np.arange(1, P + 1)
+        stop = speed / max(s.max_accel, 1e-9)
+        tt = np.minimum(times, stop)
+        path = pos3[:2] + unit * (speed * tt - 0.5 * s.max_accel * tt**2)[:, None]
+        v_cmd = unit * max(0.0, speed - s.max_accel * h)
+        return self._decision(t0, pos3, v_cmd, path, mode, kappa, why + "-brake", diag)

@@ -1,0 +1,205 @@
+"""Building, compiling and calling the PRC solver; warm start and failure detection.
+
+The NLP of `problem.py` is handed to one of several CasADi solver set-ups
+(`VARIANTS`, compared by `swarm-companion bench prc`). The default, chosen by that
+measurement, is CasADi's SQP method with the qrqp active-set QP solver and the
+Gauss-Newton Hessian, generated as C and compiled with gcc into a shared library at
+first use. The library is cached under the user cache directory
+(~/.cache/swarm-companion/prc/, or $XDG_CACHE_HOME), keyed by a hash of the
+formulation, the problem dimensions, the solver options and the CasADi version, so
+every later start of any drone loads it in milliseconds. Without a C compiler (or
+if compilation fails) the same solver runs uncompiled in CasADi's virtual machine,
+slower but identical.
+
+A generated solver reports no statistics, so success is judged from the answer:
+finite, within the bounds (|u| <= u_max, |v| <= v_max, with a small tolerance).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from companion.control.prc.problem import Problem
+
+_QUIET_QP = {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False}
+
+
+def _sqp(qpsol: str, qp_opts: dict, hessian: str, max_iter: int = 20) -> dict:
+    opts: dict = {
+        "qpsol": qpsol,
+        "qpsol_options": qp_opts,
+        "max_iter": max_iter,
+        "print_time": False,
+        "print_iteration": False,
+        "print_header": False,
+        "print_status": False,
+        "error_on_fail": False,
+        "tol_pr": 1e-6,
+        "tol_du": 1e-4,
+        "min_step_size": 1e-8,
+    }
+    if hessian == "exact":
+        opts["convexify_strategy"] = "regularize"
+    return opts
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One solver set-up: a CasADi plugin with options, which Hessian, compiled or not."""
+
+    name: str
+    plugin: str
+    hessian: str  # "gn" (Gauss-Newton, our function) or "exact" (CasADi's)
+    compiled: str  # "none", "jit" (CasADi compiles the oracle), "codegen" (the whole solver in C, cached)
+    opts: dict = field(default_factory=dict, hash=False, compare=False)
+
+
+_IPOPT = {
+    "print_time": False,
+    "ipopt.print_level": 0,
+    "ipopt.sb": "yes",
+    "ipopt.tol": 1e-6,
+    "ipopt.max_iter": 100,
+    "ipopt.warm_start_init_point": "yes",
+    "error_on_fail": False,
+}
+_JIT = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}}
+_QRQP = dict(_QUIET_QP)
+_OSQP = {"osqp": {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000}, "error_on_fail": False}
+_QPOASES = {"printLevel": "none", "error_on_fail": False, "sparse": False}
+
+VARIANTS: dict[str, Variant] = {
+    v.name: v
+    for v in (
+        Variant("ipopt-exact", "ipopt", "exact", "none", _IPOPT),
+        Variant("ipopt-exact-jit", "ipopt", "exact", "jit", {**_IPOPT, **_JIT}),
+        Variant("ipopt-gn", "ipopt", "gn", "none", _IPOPT),
+        Variant("sqp-qrqp-exact", "sqpmethod", "exact", "none", _sqp("qrqp", _QRQP, "exact")),
+        Variant("sqp-qrqp-gn", "sqpmethod", "gn", "none", _sqp("qrqp", _QRQP, "gn")),
+        Variant("sqp-qrqp-gn-jit", "sqpmethod", "gn", "jit", {**_sqp("qrqp", _QRQP, "gn"), **_JIT}),
+        Variant("sqp-osqp-gn", "sqpmethod", "gn", "none", _sqp("osqp", _OSQP, "gn")),
+        Variant("sqp-qpoases-gn", "sqpmethod", "gn", "none", _sqp("qpoases", _QPOASES, "gn")),
+        Variant("sqp-qrqp-exact-codegen", "sqpmethod", "exact", "codegen", _sqp("qrqp", _QRQP, "exact")),
+        Variant("sqp-qrqp-gn-codegen", "sqpmethod", "gn", "codegen", _sqp("qrqp", _QRQP, "gn")),
+    )
+}
+DEFAULT_VARIANT = "sqp-qrqp-gn-codegen"
+
+
+def cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "swarm-companion" / "prc"
+
+
+def _nlpsol(problem: Problem, variant: Variant, name: str) -> ca.Function:
+    opts = dict(variant.opts)
+    if variant.hessian == "gn":
+        opts["hess_lag"] = problem.gn_hessian
+    nlp = {"x": problem.x, "p": problem.p, "f": problem.f, "g": problem.g}
+    return ca.nlpsol(name, variant.plugin, nlp, opts)
+
+
+def _key(problem: Problem, variant: Variant) -> str:
+    text = repr((problem.dims.key, variant.name, sorted(variant.opts.items(), key=str), ca.__version__))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _compile(problem: Problem, variant: Variant, directory: Path) -> Path:
+    """Generate C for the whole solver and build a shared library in `directory` (atomic rename)."""
+    key = _key(problem, variant)
+    lib = directory / f"prc_{key}.so"
+    if lib.exists():
+        return lib
+    cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+    if cc is None:
+        raise RuntimeError("no C compiler")
+    directory.mkdir(parents=True, exist_ok=True)
+    fn = _nlpsol(problem, variant, "prc_solver")
+    with tempfile.TemporaryDirectory(dir=directory) as tmp:
+        src = Path(tmp) / "prc_solver.c"
+        cg = ca.CodeGenerator("prc_solver.c", {"with_header": False})
+        cg.add(fn)
+        cg.generate(str(Path(tmp)) + os.sep)
+        out = Path(tmp) / "prc_solver.so"
+        subprocess.run(
+            [cc, "-O2", "-fPIC", "-shared", str(src), "-o", str(out), "-lm"],
+            check=True,
+            capture_output=True,
+            timeout=600,
+        )
+        os.replace(out, lib)  # another process may race us: the rename is atomic, either copy works
+    return lib
+
+
+def make_solver_function(problem: Problem, variant: Variant, directory: Path | None = None) -> tuple[ca.Function, str]:
+    """The solver as a CasADi Function (x0, p, lbg, ubg, lam_g0 -> x, lam_g, f, g) and how it runs.
+
+    The returned tag is "codegen" when the compiled library loaded, else "casadi-vm"
+    (uncompiled fallback) or the variant's own mode.
+    """
+    if variant.compiled == "codegen":
+        try:
+            lib = _compile(problem, variant, directory or cache_dir())
+            return ca.external("prc_solver", str(lib)), "codegen"
+        except Exception:  # no compiler, a read-only cache, a failed build: run uncompiled
+            return _nlpsol(problem, variant, "prc_solver"), "casadi-vm"
+    return _nlpsol(problem, variant, "prc_solver"), variant.compiled
+
+
+@dataclass
+class SolveResult:
+    u: np.ndarray  # (2, P) accelerations
+    ok: bool
+    why: str  # "ok", or what was wrong with the answer
+    solve_time_s: float
+    cost: float
+
+
+class PrcSolver:
+    """One drone's solver instance: bounds, warm start, and the answer's check."""
+
+    def __init__(self, problem: Problem, variant: str = DEFAULT_VARIANT, directory: Path | None = None) -> None:
+        if variant not in VARIANTS:
+            raise ValueError(f"unknown PRC solver {variant!r}; allowed: {', '.join(VARIANTS)}")
+        self.problem = problem
+        self.variant = VARIANTS[variant]
+        self.fn, self.mode = make_solver_function(problem, self.variant, directory)
+        ng = problem.g.shape[0]
+        self.lbg = np.full(ng, -np.inf)
+        self.ubg = np.zeros(ng)  # g = |.|^2 - bound^2 <= 0
+        self.tol = 1e-3  # (m/s)^2 or (m/s^2)^2 of bound violation tolerated in an answer
+        self._lam_g = np.zeros(ng)
+
+    def solve(self, pvec: np.ndarray, u_guess: np.ndarray) -> SolveResult:
+        P = self.problem.dims.horizon
+        x0 = np.asarray(u_guess, dtype=float).reshape(2, P).ravel(order="F")
+        t0 = time.perf_counter()
+        try:
+            out = self.fn(x0=x0, p=pvec, lbg=self.lbg, ubg=self.ubg, lam_g0=self._lam_g)
+        except RuntimeError as exc:  # CasADi refuses NaN inputs, a QP blows up, ...
+            return SolveResult(np.zeros((2, P)), False, f"error: {str(exc).splitlines()[0][:60]}", 0.0, np.nan)
+        dt = time.perf_counter() - t0
+        x = np.asarray(out["x"]).ravel()
+        g = np.asarray(out["g"]).ravel()
+        f = float(out["f"])
+        u = x.reshape(P, 2).T
+        if not (np.all(np.isfinite(x)) and np.isfinite(f)):
+            return SolveResult(u, False, "non-finite", dt, f)
+        if np.any(g > self.ubg + self.tol):
+            return SolveResult(u, False, "infeasible", dt, f)
+        lam = np.asarray(out["lam_g"]).ravel()
+        self._lam_g = np.where(np.isfinite(lam), lam, 0.0)
+        return SolveResult(u, True, "ok", dt, f)
+
+    def reset(self) -> None:
+        self._lam_g[:] = 0.0
