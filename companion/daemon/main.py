@@ -7,10 +7,16 @@ swarm-companion bench NAME [...]     controller benchmarks (e.g. `bench prc`)
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 
-from companion.errors import UserError, run_cli
+# One control loop, one thread: numeric libraries must not spread over the companion
+# computer's cores (their thread pools only add jitter to a 10 Hz tick of small solves).
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+from companion.errors import UserError, run_cli  # noqa: E402 - after the thread limits
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
