@@ -25,7 +25,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
-from concurrent.futures import ProcessPoolExecutor
+import time
 from dataclasses import dataclass, field
 from multiprocessing import get_context
 
@@ -175,8 +175,6 @@ def fly(
     goal_margin_s: float = 0.5,
 ) -> Flight:
     """Fly `scenario` with one `controller` (registry name, params) per drone; see the module docstring."""
-    import time
-
     if neighbour_delay < 1 or command_delay < 0 or substeps < 1 or dt <= 0.0:
         raise ValueError("need neighbour_delay >= 1, command_delay >= 0, substeps >= 1, dt > 0")
     wall0 = time.perf_counter()
@@ -213,7 +211,7 @@ def fly(
     pending: list[np.ndarray] = []  # commands not yet applied
     crossed_at: int | None = None
     k = 0
-    for k in range(ticks):  # noqa: B007 - k is the flown length below
+    for k in range(ticks):
         t = k * dt
         seen = published[0] if len(published) == neighbour_delay else []
         ranges = cast_rays(pos, angles, edges, sensing)
@@ -324,9 +322,10 @@ def fly_many(
     workers = min(2, os.cpu_count() or 1) if workers is None else workers
     if workers <= 1 or len(jobs) <= 1:
         return [_fly_job(j) for j in jobs]
-    # spawn: the parent may hold threads (a Zenoh session in a test run) that fork would copy mid-lock
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_single_thread) as pool:
-        return list(pool.map(_fly_job, jobs))
+    # spawn: the parent may hold threads (a Zenoh session in a test run) that fork would copy
+    # mid-lock; the pool's exit terminates the workers, so a timeout or Ctrl-C stops them at once
+    with get_context("spawn").Pool(workers, initializer=_single_thread) as pool:
+        return pool.map(_fly_job, jobs, chunksize=1)
 
 
 # -- command line ----------------------------------------------------------------------------
@@ -375,6 +374,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--neighbour-delay", type=int, default=1, help="ticks")
     ap.add_argument("--command-delay", type=int, default=0, help="ticks")
     ap.add_argument("--range-noise", type=float, default=0.0, help="lidar noise sigma, m")
+    ap.add_argument("--time-limit", type=float, default=None, help="simulated s (default: the scenario's timeout)")
     args = ap.parse_args(argv)
 
     def run() -> int:
@@ -394,6 +394,7 @@ def main(argv: list[str] | None = None) -> None:
             neighbour_delay=args.neighbour_delay,
             command_delay=args.command_delay,
             range_noise=args.range_noise,
+            time_limit=args.time_limit,
         )
         rows = []
         for seed, f in zip(seeds, flights, strict=True):

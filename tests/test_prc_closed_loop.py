@@ -30,17 +30,27 @@ PASSAGES = ("thesis-passage-1", "thesis-passage-2")
 SEEDS = list(range(1, 11))
 MAX_OPEN_FIELD_ERROR = 0.15  # m
 NARROW = (10.0, 15.0)  # x of the 1 m part of passage 1
+TIME_LIMIT_S = 60.0  # simulated; the passages take ~33 s at 1 m/s, so a stuck swarm costs at most ~2 runs
 
-_cache: dict[str, list[Flight]] = {}
+_cache: dict[str, list[Flight] | str] = {}
 
 
 def flights(passage: str) -> list[Flight]:
-    """The 10 seeded flights of a passage, flown once per test session in a pool of 2 processes."""
+    """The 10 seeded flights of a passage, flown once per test session in a pool of 2 processes.
+
+    A failure to fly (e.g. CONTROLLER not registered) is remembered, so each test fails at once.
+    """
     if passage not in _cache:
-        sc = load_scenario(SCENARIOS / f"{passage}.toml")
-        assert sc.swarm.drones == 5
-        _cache[passage] = fly_many(sc, CONTROLLER, SEEDS, workers=2)
-    return _cache[passage]
+        try:
+            sc = load_scenario(SCENARIOS / f"{passage}.toml")
+            assert sc.swarm.drones == 5
+            _cache[passage] = fly_many(sc, CONTROLLER, SEEDS, workers=2, time_limit=TIME_LIMIT_S)
+        except Exception as exc:
+            _cache[passage] = f"{passage} with {CONTROLLER!r} did not fly: {type(exc).__name__}: {exc}"
+    got = _cache[passage]
+    if isinstance(got, str):
+        pytest.fail(got)
+    return got
 
 
 def _why(f: Flight) -> str:
