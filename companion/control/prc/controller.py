@@ -37,7 +37,7 @@ from companion.control.prc.solver import DEFAULT_VARIANT, VARIANTS, PrcSolver
 from companion.control.reconfiguration import ReconfigParams, Reconfiguration
 from companion.control.references import formation_reference, leader_index, tailgating_reference
 from companion.control.types import ControllerSetup, Decision, Observation
-from companion.control.width import WidthParams, cluster_labels, estimate_width, lateral
+from companion.control.width import WidthParams, estimate_width, lateral
 from companion.settings import Strict
 
 _PROBLEMS: dict[Dims, Problem] = {}  # symbolic problems are immutable; built once per size per process
@@ -62,7 +62,7 @@ class PrcParams(Strict):
     alpha: float = Field(default=4.0, gt=0.0, description="logistic steepness, 1/m")
     beta: float = Field(default=3.0, gt=2.0, description="inter-agent cost within beta * r")
     margin_obstacle: float = Field(default=0.15, ge=0.0, description="clearance kept beyond r from obstacles, m")
-    margin_neighbour: float = Field(default=0.15, ge=0.0, description="clearance kept beyond 2r from neighbours, m")
+    margin_neighbour: float = Field(default=0.25, ge=0.0, description="clearance kept beyond 2r from neighbours, m")
     d_ref: float | None = Field(default=None, gt=0.0, description="gap behind the leader in single file, m (4r)")
     horizon_steps: int = Field(default=15, ge=2, le=60, description="P")
     step: float = Field(default=0.3, gt=0.0, le=2.0, description="prediction step, s")
@@ -71,9 +71,12 @@ class PrcParams(Strict):
     lam: float = Field(default=12.0, gt=2.0, description="tailgating when the width <= lam * r")
     exit_band: float = Field(default=0.4, ge=0.0, description="m above lam*r before leaving tailgating")
     exit_hold_s: float = Field(default=0.5, ge=0.0, description="the wide passage must hold this long, s")
-    kappa_rise_rate: float = Field(default=0.5, gt=0.0, description="kappa's largest growth rate, 1/s")
+    kappa_rise_rate: float = Field(default=0.4, gt=0.0, description="kappa's largest growth rate, 1/s")
     dbscan_eps: float = Field(default=0.4, gt=0.0)
     dbscan_min_samples: int = Field(default=2, ge=1)
+    piece_radius: float = Field(
+        default=0.5, gt=0.0, description="returns within this of a sector's nearest form its piece, m"
+    )
     block_range: float = Field(default=2.5, ge=0.0, description="a facing wall this far ahead in the corridor blocks")
     block_corridor: float | None = Field(default=None, gt=0.0, description="corridor half-width, m (r + 0.15)")
     k_alt: float = Field(default=1.0, ge=0.0, description="altitude P gain, 1/s")
@@ -180,52 +183,81 @@ class PrcController:
         ok = np.all(np.isfinite(pts), axis=1) & np.all(np.abs(pts) < 1e6, axis=1)
         return pts[ok], int(len(pts) - ok.sum())
 
-    def _sector_points(self, p: np.ndarray, pts: np.ndarray) -> np.ndarray:
-        """The nearest return in each of max_points angular sectors around p, within the sensing range."""
+    def _obstacle_pieces(self, p: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        """(K, 6) surface pieces [a, b, n], K <= max_points, from the scan.
+
+        Centre: the nearest return in each angular sector (within the sensing range).
+        Piece: the line through it along the principal direction of the returns within
+        piece_radius of it, cut to their extent; n its normal towards the drone. A lone
+        return gives a point (a = b, n towards the drone).
+        """
         if len(pts) == 0:
-            return pts
+            return np.zeros((0, 6))
         rel = pts - p
         d = np.hypot(rel[:, 0], rel[:, 1])
         keep = d <= self.setup.sensing_range
         if not keep.any():
-            return np.zeros((0, 2))
-        rel, d, pts = rel[keep], d[keep], pts[keep]
+            return np.zeros((0, 6))
+        pts, rel, d = pts[keep], rel[keep], d[keep]
         m = self.params.max_points
         sector = np.floor((np.arctan2(rel[:, 1], rel[:, 0]) + math.pi) / (2 * math.pi) * m).astype(int) % m
         order = np.lexsort((d, sector))
         first = np.ones(len(order), dtype=bool)
         first[1:] = sector[order][1:] != sector[order][:-1]
-        return pts[order[first]]
+        centre = pts[order[first]]  # (K, 2)
+        off = pts[None, :, :] - centre[:, None, :]  # (K, R, 2)
+        near = np.hypot(off[..., 0], off[..., 1]) <= self.params.piece_radius  # (K, R), includes the centre
+        cnt = near.sum(axis=1)
+        mean = (off * near[..., None]).sum(axis=1) / cnt[:, None]
+        dev = (off - mean[:, None, :]) * near[..., None]
+        sxx, syy, sxy = (dev[..., 0] ** 2).sum(1), (dev[..., 1] ** 2).sum(1), (dev[..., 0] * dev[..., 1]).sum(1)
+        ang = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+        tan = np.column_stack([np.cos(ang), np.sin(ang)])  # (K, 2)
+        proj = np.where(near, (off * tan[:, None, :]).sum(axis=2), np.nan)
+        lo, hi = np.nanmin(proj, axis=1), np.nanmax(proj, axis=1)
+        single = (cnt < 2) | (hi - lo < 1e-3)
+        lo[single] = hi[single] = 0.0
+        a = centre + lo[:, None] * tan
+        b = centre + hi[:, None] * tan
+        nrm = np.column_stack([-tan[:, 1], tan[:, 0]])
+        to_drone = p - centre
+        side = np.sign((nrm * to_drone).sum(axis=1))
+        nrm = nrm * np.where(side == 0.0, 1.0, side)[:, None]
+        dist = np.hypot(to_drone[:, 0], to_drone[:, 1])
+        nrm[single] = to_drone[single] / np.maximum(dist[single], 1e-9)[:, None]
+        return np.column_stack([a, b, nrm])
 
-    def _blocked(self, p: np.ndarray, pts: np.ndarray) -> bool:
-        """A wall that faces the drone (runs across u_ref) inside its corridor within block_range ahead."""
+    def _blocked(self, p: np.ndarray, pts: np.ndarray) -> float | None:
+        """Lateral offset of the opening to steer for when a facing wall blocks the corridor ahead, else None.
+
+        Blocked: returns within the corridor (|lateral| < corridor) less than block_range
+        ahead, on a surface that runs more across u_ref than along it (a passage's side
+        walls do not). The opening: the lateral gap, wide enough for 2(r + margin), in the
+        returns of the wall's front layer that is nearest to the travel line.
+        """
         if len(pts) < 2 or self.params.block_range <= 0.0:
-            return False
+            return None
         rel = pts - p
         along = rel @ self.u_ref
         lat = lateral(rel, self.u_ref)
-        ahead = (
-            (along > 0.0)
-            & (along < self.params.block_range)
-            & (np.hypot(rel[:, 0], rel[:, 1]) <= self.setup.sensing_range)
-        )
+        ahead = (along > 0.0) & (along < self.params.block_range)
         hit = ahead & (np.abs(lat) < self.corridor)
         if not hit.any():
-            return False
-        # the surface around the nearest hit: returns of its DBSCAN cluster within 0.6 m of it
-        near = ahead & (np.hypot(*(pts - pts[hit][np.argmin(along[hit])]).T) < 0.6)
-        local = rel[near]
-        if len(local) < 2:
-            return True  # a lone return in the way: treat as blocking, the cheap side of the error
-        labels = cluster_labels(local, self.params.dbscan_eps, 1)
-        local = local[labels == labels[np.argmin(local @ self.u_ref)]]
-        spread = local - local.mean(axis=0)
-        if len(local) < 2:
-            return True
-        cov = spread.T @ spread
-        w, v = np.linalg.eigh(cov)
-        tangent = v[:, 1]
-        return abs(float(tangent @ self.u_ref)) < math.cos(math.radians(45.0))
+            return None
+        nearest = pts[hit][np.argmin(along[hit])]
+        local = rel[np.hypot(*(pts - nearest).T) < self.params.piece_radius]
+        if len(local) >= 2:
+            spread = local - local.mean(axis=0)
+            _, vec = np.linalg.eigh(spread.T @ spread)
+            if abs(float(vec[:, 1] @ self.u_ref)) >= math.cos(math.radians(45.0)):
+                return None  # runs along the travel direction: a side wall, not a block
+        a_face = float(along[hit].min())
+        layer = np.sort(lat[(along > a_face - 0.2) & (along < a_face + 0.6)])
+        need = 2.0 * (self.setup.radius + self.params.margin_obstacle)
+        cands = [layer[0] - need, layer[-1] + need]  # round either end of what is seen
+        wide = np.diff(layer) > need
+        cands += list(0.5 * (layer[:-1][wide] + layer[1:][wide]))
+        return float(min(cands, key=abs))
 
     # -- the tick ----------------------------------------------------------------------------
     def decide(self, obs: Observation) -> Decision:
@@ -250,7 +282,8 @@ class PrcController:
 
         est = estimate_width(p, pts, self.u_ref, s.sensing_range, self.width_params)
         width = None if est is None else est.width
-        blocked = self._blocked(p, pts)
+        opening = self._blocked(p, pts)
+        blocked = opening is not None
         w_eff = width
         if blocked:
             w_eff = min(width if width is not None else math.inf, self.reconf.enter_width)
@@ -260,6 +293,7 @@ class PrcController:
         P = prm.horizon_steps
         ref = np.zeros((P, 2))
         has_ref = 0.0
+        v_ref = s.v_ref
         leader = -1
         if len(ids):
             if mode == "formation":
@@ -274,6 +308,12 @@ class PrcController:
                     leader = int(ids[k])
                     ref = nbr[k, 1:] + tailgating_reference(np.zeros(2), self.u_ref, self.d_ref)
                     has_ref = 1.0
+                    # in file the desired speed is the leader's (along u_ref), not v_ref: a follower
+                    # that keeps v_ref while the leader slows at the gap overtakes it there
+                    lead_v = float((nbr[k, 1] - nbr[k, 0]) @ self.u_ref) / prm.step
+                    v_ref = float(np.clip(lead_v, 0.0, s.v_ref))
+        if has_ref == 0.0 and opening is not None:  # leading into a blocking wall: steer for its opening
+            ref, has_ref = self._opening_path(p, opening), 1.0
 
         # neighbours in the NLP: the nearest max_neighbours over the horizon
         N, M = prm.max_neighbours, prm.max_points
@@ -284,17 +324,19 @@ class PrcController:
             for slot, j in enumerate(closest):
                 nbr_block[2 * slot : 2 * slot + 2] = nbr[j, 1:].T
                 nbr_mask[slot] = 1.0
-        sec = self._sector_points(p, pts)
-        pts_block = np.zeros((2, M))
+        sec = self._obstacle_pieces(p, pts)
+        pts_block = np.zeros((6, M))
         pts_mask = np.zeros(M)
         pts_block[:, : len(sec)] = sec.T
         pts_mask[: len(sec)] = 1.0
-        pts_block[:, len(sec) :] = (p + 1e3)[:, None]  # far away: inert even where unmasked terms read them
+        far = np.concatenate([p + 1e3, p + 1e3, [1.0, 0.0]])
+        pts_block[:, len(sec) :] = far[:, None]  # far away: inert even where unmasked terms read them
 
         v_clip = v * min(1.0, s.max_speed / max(float(np.hypot(*v)), 1e-9))
         values = dict(self._fixed)
         values.update(
             has_ref=has_ref,
+            v_ref=v_ref,
             x0=np.concatenate([p, v_clip]),
             p_ref=ref.T,
             nbr=nbr_block,
@@ -314,7 +356,7 @@ class PrcController:
             "d_ref": self.d_ref,
             "has_ref": has_ref,
             "obstacle_points": float(len(pts)),
-            "sector_points": float(len(sec)),
+            "obstacle_pieces": float(len(sec)),
             "dropped_points": float(dropped_pts),
             "dropped_neighbours": float(dropped_nbrs),
             "min_obstacle_distance": float(np.hypot(*(pts - p).T).min()) if len(pts) else -1.0,
@@ -334,6 +376,15 @@ class PrcController:
         return self._decision(t0, pos3, vel[0], pos, mode, kappa, "ok", diag)
 
     # -- helpers -----------------------------------------------------------------------------
+    def _opening_path(self, p: np.ndarray, offset: float) -> np.ndarray:
+        """(P, 2) reference at v_ref: sideways to the opening's line (offset across u_ref), then along u_ref."""
+        P, h, v = self.params.horizon_steps, self.params.step, self.setup.v_ref
+        left = np.array([-self.u_ref[1], self.u_ref[0]])
+        dist = v * h * np.arange(1, P + 1)
+        side = np.minimum(dist, abs(offset))
+        fwd = np.maximum(dist - abs(offset), 0.0)
+        return p + np.outer(np.sign(offset) * side, left) + np.outer(fwd, self.u_ref)
+
     def _shifted_u(self, t: float) -> np.ndarray:
         """The previous plan's accelerations advanced by the time since it was made (last one held)."""
         if self._plan_t is None or not 0.0 <= t - self._plan_t <= self.params.plan_max_age_s * 4:

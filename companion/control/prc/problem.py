@@ -25,8 +25,8 @@ can evaluate it alone:
                    the hard-ish part: the logistic and the ramp alone lose against the
                    tracking term (the authors' drones flew through the walls), a steep
                    quadratic penalty on entering r + margin does not.
-Obstacles are a fixed number of points (the nearest return per angular sector, see
-`controller.py`), neighbours a fixed number of predicted trajectories; unused slots
+Obstacles are a fixed number of surface pieces (around the nearest return per angular
+sector, see `controller.py`; distances signed, `obstacle_distance`), neighbours a fixed number of predicted trajectories; unused slots
 have mask 0. Weights, radii and bounds are parameters too, so tuning never rebuilds
 the solver: its shape depends only on `Dims`.
 """
@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-FORMULATION = "prc-ss-gn-v2"  # bump when the maths changes: it keys the compiled-solver cache
+FORMULATION = "prc-ss-gn-v3"  # bump when the maths changes: it keys the compiled-solver cache
 DIST_EPS = 1e-4  # m^2 added under square roots so distances stay differentiable at 0
 DIR_EPS = 0.01  # (m/s)^2 in the direction term's denominator
 LOGIT_CLIP = 30.0  # the logistic's argument is clipped to +-30 (cost < 1e-13 beyond)
@@ -90,7 +90,7 @@ class Layout:
             ("p_ref", (2, P)),
             ("nbr", (2 * N, P)),  # rows 2j, 2j+1: neighbour j; column k-1: step k
             ("nbr_mask", (N, 1)),
-            ("pts", (2, M)),
+            ("pts", (6, M)),  # obstacle pieces: rows a (2), b (2), outward normal n (2)
             ("pts_mask", (M, 1)),
         ]
         self.dims = dims
@@ -139,7 +139,24 @@ def _dist(a: ca.SX, b: ca.SX) -> ca.SX:
 
 # -- cost terms of one prediction step as residual vectors (cost = sumsqr(residual)) ---------
 # p, v: (2,) predicted position and velocity at step k; u: (2,) the acceleration that led there;
-# nbr: (2N,) the neighbours' predicted positions at step k; pts: (2, M) obstacle points.
+# nbr: (2N,) the neighbours' predicted positions at step k; pts: (6, M) obstacle pieces.
+
+
+def obstacle_distance(p: ca.SX, piece: ca.SX) -> ca.SX:
+    """Distance from p to an obstacle piece [a; b; n]: the segment a-b of a surface seen from the n side.
+
+    Signed across the segment's interior (negative behind the surface), so a plan cannot
+    hop through a wall between two samples, which the distance to points allowed; beyond
+    the ends (and for a single point, a = b) the plain distance, so going round a wall's
+    end is free.
+    """
+    a, b, n = piece[0:2], piece[2:4], piece[4:6]
+    e = b - a
+    ee = ca.sumsqr(e)
+    s = ca.dot(p - a, e) / (ee + 1e-9)
+    c = a + ca.fmin(ca.fmax(s, 0.0), 1.0) * e
+    inside = ca.logic_and(ca.logic_and(s > 0.0, s < 1.0), ee > 1e-6)
+    return ca.if_else(inside, ca.dot(p - c, n), _dist(p, c))
 
 
 def r_tracking(p: ca.SX, p_ref: ca.SX, has_ref: ca.SX, w_t: ca.SX) -> ca.SX:
@@ -159,7 +176,7 @@ def r_obstacle(p: ca.SX, pts: ca.SX, mask: ca.SX, alpha: ca.SX, radius: ca.SX, w
     """sqrt of the logistic of the nearest point's distance; masked points count as 1 km away."""
     d_min = ca.SX(1e3)
     for m in range(pts.shape[1]):
-        d_min = ca.fmin(d_min, _dist(p, pts[:, m]) + (1.0 - mask[m]) * 1e3)
+        d_min = ca.fmin(d_min, obstacle_distance(p, pts[:, m]) + (1.0 - mask[m]) * 1e3)
     z = ca.fmin(ca.fmax(alpha * (d_min - radius), -LOGIT_CLIP), LOGIT_CLIP)  # no 0 * inf in the derivative
     return _sqrtw(w_o) / ca.sqrt(1.0 + ca.exp(z))
 
@@ -189,7 +206,7 @@ def r_clearance(
 ) -> ca.SX:
     out = []
     for m in range(pts.shape[1]):
-        out.append(pts_mask[m] * ca.fmax(0.0, radius + margin_obstacle - _dist(p, pts[:, m])))
+        out.append(pts_mask[m] * ca.fmax(0.0, radius + margin_obstacle - obstacle_distance(p, pts[:, m])))
     for j in range(nbr_mask.shape[0]):
         out.append(nbr_mask[j] * ca.fmax(0.0, 2.0 * radius + margin_neighbour - _dist(p, nbr[2 * j : 2 * j + 2])))
     return _sqrtw(w_c) * ca.vertcat(*out)
@@ -239,7 +256,7 @@ def build_problem(dims: Dims) -> Problem:
             strict=True,
         )
     )
-    pts = ca.reshape(cq["pts"], 2, M)
+    pts = ca.reshape(cq["pts"], 6, M)
     pref_k = ca.SX.sym("pref", 2)
     nbr_k = ca.SX.sym("nbr", 2 * N)
     pk, vk, uk = z[0:2], z[2:4], z[4:6]

@@ -177,7 +177,7 @@ class PrcSolver:
         ng = problem.g.shape[0]
         self.lbg = np.full(ng, -np.inf)
         self.ubg = np.zeros(ng)  # g = |.|^2 - bound^2 <= 0
-        self.tol = 1e-3  # (m/s)^2 or (m/s^2)^2 of bound violation tolerated in an answer
+        self.tol = 0.05  # (m/s)^2 or (m/s^2)^2 of bound violation tolerated (the command is clipped after)
         self._lam_g = np.zeros(ng)
 
     def solve(self, pvec: np.ndarray, u_guess: np.ndarray) -> SolveResult:
