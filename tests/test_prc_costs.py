@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from companion.control.prc.problem import DIST_EPS, SCALARS, TERMS, Dims, build_problem
-from companion.control.prc.reference import constraints, term_costs
+from companion.control.prc.reference import term_costs
 
 DIMS = Dims(horizon=6, neighbours=3, points=4)
 PB = build_problem(DIMS)
 P, N, M = DIMS.horizon, DIMS.neighbours, DIMS.points
-W = {"w_t": 2.0, "w_s": 5.0, "w_d": 1.0, "w_o": 5.0, "w_i": 2.0, "w_u": 0.4, "w_c": 100.0}
+W = {"w_t": 2.0, "w_s": 5.0, "w_d": 1.0, "w_o": 5.0, "w_i": 2.0, "w_u": 0.4, "w_c": 100.0, "w_b": 1000.0}
 
 
 def params(**over) -> np.ndarray:
@@ -97,6 +97,14 @@ def test_effort_is_the_sum_of_squared_accelerations():
     assert terms(params(), u)["effort"] == pytest.approx(W["w_u"] * P * 2.0)
 
 
+def test_bounds_penalise_only_beyond_v_max_and_u_max():
+    assert terms(params(x0=[0, 0, 1.5, 0]))["bounds"] == 0.0
+    over = terms(params(x0=[0, 0, 2.0, 0]))["bounds"]
+    assert over == pytest.approx(W["w_b"] * P * (4.0 - 2.25) ** 2)
+    u = np.tile([2.0, 1.0], P)  # |u|^2 = 5 > 4
+    assert terms(params(x0=[0, 0, 0, 0], v_max=100.0), u)["bounds"] == pytest.approx(W["w_b"] * P * 1.0)
+
+
 def test_clearance_penalises_entering_r_plus_margin_and_grows_behind_a_wall():
     wall = np.zeros((6, M))
     wall[:, 0] = [0.25, -1.0, 0.25, 1.0, -1.0, 0.0]  # the wall x = 0.25, seen from x < 0.25
@@ -128,9 +136,7 @@ def test_numpy_reference_equals_the_casadi_problem_at_random_points():
             pts=np.vstack([a, b, n]) * 0.7,
             pts_mask=(rng.uniform(size=M) > 0.2).astype(float),
         )
-        u = rng.normal(size=2 * P) * 1.5
+        u = rng.normal(size=2 * P) * 1.5  # beyond the bounds at times: J_b counts too
         ours = np.asarray(PB.terms(u, p)).ravel()
         ref = term_costs(u, p, PB.layout)
         np.testing.assert_allclose(ours, ref, rtol=1e-9, atol=1e-9)
-        g = np.asarray(__import__("casadi").Function("g", [PB.x, PB.p], [PB.g])(u, p)).ravel()
-        np.testing.assert_allclose(g, constraints(u, p, PB.layout), rtol=1e-9, atol=1e-9)

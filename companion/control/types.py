@@ -41,6 +41,19 @@ class NeighbourState:
             return path[-1] + self.velocity * (t - times[-1])
         return self.position + self.velocity * age
 
+    def positions_at(self, times: np.ndarray) -> np.ndarray:
+        """(T, 3) `position_at` for each of `times` in one numpy pass (an MPC asks for a whole horizon)."""
+        ts = np.asarray(times, dtype=float).reshape(-1)
+        pos, vel = np.asarray(self.position, dtype=float), np.asarray(self.velocity, dtype=float)
+        if len(self.trajectory) and self.trajectory_dt > 0.0:
+            grid = self.t + self.trajectory_dt * np.arange(0, len(self.trajectory) + 1)
+            path = np.vstack([pos, self.trajectory])
+            out = np.column_stack([np.interp(ts, grid, path[:, a]) for a in range(3)])
+            late = ts - self.t > grid[-1] - self.t
+            out[late] = path[-1] + np.outer(ts[late] - grid[-1], vel)
+            return out
+        return pos + np.outer(ts - self.t, vel)
+
 
 @dataclass(frozen=True)
 class Observation:

@@ -59,6 +59,7 @@ class PrcParams(Strict):
     w_col: float = Field(default=2.0, ge=0.0, description="J_i inter-agent weight")
     w_u: float = Field(default=0.4, ge=0.0, description="J_u effort weight")
     w_clear: float = Field(default=2000.0, ge=0.0, description="J_c clearance penalty weight (hard-ish)")
+    w_bounds: float = Field(default=1000.0, ge=0.0, description="J_b penalty on |v| > v_max, |u| > u_max")
     alpha: float = Field(default=4.0, gt=0.0, description="logistic steepness, 1/m")
     beta: float = Field(default=3.0, gt=2.0, description="inter-agent cost within beta * r")
     margin_obstacle: float = Field(default=0.15, ge=0.0, description="clearance kept beyond r from obstacles, m")
@@ -142,6 +143,7 @@ class PrcController:
             "w_i": prm.w_col,
             "w_u": prm.w_u,
             "w_c": prm.w_clear,
+            "w_b": prm.w_bounds,
             "alpha": prm.alpha,
             "beta": prm.beta,
             "margin_obstacle": prm.margin_obstacle,
@@ -160,7 +162,7 @@ class PrcController:
                 continue
             try:
                 with np.errstate(all="ignore"):
-                    path = np.array([np.asarray(nb.position_at(float(tk)), dtype=float).reshape(3)[:2] for tk in times])
+                    path = np.asarray(nb.positions_at(times), dtype=float).reshape(len(times), 3)[:, :2]
             except (ValueError, TypeError, IndexError, AttributeError):
                 dropped += 1
                 continue

@@ -4,8 +4,10 @@ Single shooting: the decision variables are the P planar accelerations u_0..u_{P
 (2P numbers); the states are eliminated through the exact zero-order-hold double
 integrator
     v_{k+1} = v_k + h u_k,   p_{k+1} = p_k + h v_k + h^2/2 u_k,
-so the NLP has 2P variables, 2P quadratic constraints (|u_k|^2 <= u_max^2,
-|v_{k+1}|^2 <= v_max^2) and no equality constraints.
+so the NLP has 2P variables with the box |u_x|, |u_y| <= u_max and nothing else: the norm
+bounds |u_k| <= u_max, |v_k| <= v_max are a steep penalty (J_b). As constraints, their
+linearisation at u = 0 is void and the QP steps ran away; qrqp then failed on about one
+solve in five. With only bounds every QP is a box QP, which it solves every time.
 
 Every cost term is a sum of squared residuals, J = sum ||r||^2, so one Gauss-Newton
 Hessian 2 J_r^T J_r (positive semi-definite: the QP stays convex with no
@@ -21,6 +23,7 @@ can evaluate it alone:
                    on the neighbours' predicted positions; the thesis' ramp squared so it
                    is smooth at beta r (F = 1 at contact, as in the thesis)
     J_u effort     w_u  sum_k |u_k|^2
+    J_b bounds     w_b  sum_k [max(0, |v_k|^2 - v_max^2)^2 + max(0, |u_k|^2 - u_max^2)^2]
     J_c clearance  w_c  sum_k [sum_m max(0, r + m_o - d_km)^2 + sum_j max(0, 2r + m_n - d_kj)^2]
                    the hard-ish part: the logistic and the ramp alone lose against the
                    tracking term (the authors' drones flew through the walls), a steep
@@ -38,7 +41,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-FORMULATION = "prc-ss-gn-v3"  # bump when the maths changes: it keys the compiled-solver cache
+FORMULATION = "prc-ss-gn-v4"  # bump when the maths changes: it keys the compiled-solver cache
 DIST_EPS = 1e-4  # m^2 added under square roots so distances stay differentiable at 0
 DIR_EPS = 0.01  # (m/s)^2 in the direction term's denominator
 LOGIT_CLIP = 30.0  # the logistic's argument is clipped to +-30 (cost < 1e-13 beyond)
@@ -71,6 +74,7 @@ SCALARS = (
     "w_i",
     "w_u",
     "w_c",
+    "w_b",
     "alpha",
     "beta",
     "margin_obstacle",
@@ -193,6 +197,11 @@ def r_effort(u: ca.SX, w_u: ca.SX) -> ca.SX:
     return _sqrtw(w_u) * u
 
 
+def r_bounds(v: ca.SX, u: ca.SX, v_max: ca.SX, u_max: ca.SX, w_b: ca.SX) -> ca.SX:
+    """The norm bounds |v| <= v_max, |u| <= u_max as a steep penalty (u also has the box +-u_max)."""
+    return _sqrtw(w_b) * ca.vertcat(ca.fmax(0.0, ca.sumsqr(v) - v_max**2), ca.fmax(0.0, ca.sumsqr(u) - u_max**2))
+
+
 def r_clearance(
     p: ca.SX,
     pts: ca.SX,
@@ -212,12 +221,12 @@ def r_clearance(
     return _sqrtw(w_c) * ca.vertcat(*out)
 
 
-TERMS = ("tracking", "speed", "direction", "obstacle", "inter_agent", "effort", "clearance")
+TERMS = ("tracking", "speed", "direction", "obstacle", "inter_agent", "effort", "clearance", "bounds")
 
 
 @dataclass
 class Problem:
-    """The NLP: x = vec(U) (2P,), parameter p (layout.size,), cost f, constraints g <= 0."""
+    """The NLP: x = vec(U) (2P,) in the box +-u_max, parameter p (layout.size,), cost f (g is empty)."""
 
     dims: Dims
     layout: Layout
@@ -278,6 +287,7 @@ def build_problem(dims: Dims) -> Problem:
             cq["margin_neighbour"],
             cq["w_c"],
         ),
+        "bounds": r_bounds(vk, uk, cq["v_max"], cq["u_max"], cq["w_b"]),
     }
     r = ca.vertcat(*[parts[t] for t in TERMS])
     Jz = ca.jacobian(r, z)
@@ -294,10 +304,6 @@ def build_problem(dims: Dims) -> Problem:
     Zs = ca.vertcat(Pos, Vel, U)
     roll = ca.Function("prc_rollout", [xs, ps], [Zs, ca.jacobian(ca.vec(Zs), xs)])
     traj = ca.Function("prc_trajectory", [xs, ps], [Pos, Vel], ["u", "p"], ["pos", "vel"])
-    gs = ca.vertcat(ca.sum1(U**2).T - q["u_max"] ** 2, ca.sum1(Vel**2).T - q["v_max"] ** 2)
-    lam_gs = ca.SX.sym("lam_g", gs.shape[0])
-    G = ca.Function("prc_g", [xs, ps], [gs])
-    Gh = ca.Function("prc_g_hess", [xs, ps, lam_gs], [ca.densify(ca.hessian(ca.dot(lam_gs, gs), xs)[0])])
     Cf = ca.Function("prc_common", [ps], [common, q["p_ref"], ca.reshape(q["nbr"], 2 * N, P_)])
 
     x = ca.MX.sym("u", 2 * P_)
@@ -309,8 +315,8 @@ def build_problem(dims: Dims) -> Problem:
     blocks = step_gn.map(P_, [False, False, False, True], [False])(Z, pref, nbr, cm)  # (6, 6P)
     B = ca.diagcat(*ca.horzsplit(blocks, 6))
     lam_f = ca.MX.sym("lam_f")
-    lam_g = ca.MX.sym("lam_g", gs.shape[0])
-    H = lam_f * ca.mtimes([T.T, B, T]) + Gh(x, p, lam_g)
+    lam_g = ca.MX.sym("lam_g", 0, 1)
+    H = lam_f * ca.mtimes([T.T, B, T])
     gn = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [H], ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
     terms = ca.Function("prc_terms", [x, p], [terms_mx], ["u", "p"], ["J"])
-    return Problem(dims, layout, x, p, f, G(x, p), terms, traj, gn)
+    return Problem(dims, layout, x, p, f, ca.MX(0, 1), terms, traj, gn)

@@ -12,7 +12,8 @@ if compilation fails) the same solver runs uncompiled in CasADi's virtual machin
 slower but identical.
 
 A generated solver reports no statistics, so success is judged from the answer:
-finite, within the bounds (|u| <= u_max, |v| <= v_max, with a small tolerance).
+finite and inside the box. An SQP stopped at max_iter still returns its last iterate,
+a better plan than the previous one: real-time iterations, warm-started every tick.
 """
 
 from __future__ import annotations
@@ -34,7 +35,8 @@ from companion.control.prc.problem import Problem
 _QUIET_QP = {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False}
 
 
-def _sqp(qpsol: str, qp_opts: dict, hessian: str, max_iter: int = 20) -> dict:
+def _sqp(qpsol: str, qp_opts: dict, hessian: str, max_iter: int = 4) -> dict:
+    """sqpmethod options. Real-time: a few warm-started iterations; the last iterate is used if within bounds."""
     opts: dict = {
         "qpsol": qpsol,
         "qpsol_options": qp_opts,
@@ -45,7 +47,8 @@ def _sqp(qpsol: str, qp_opts: dict, hessian: str, max_iter: int = 20) -> dict:
         "print_status": False,
         "error_on_fail": False,
         "tol_pr": 1e-6,
-        "tol_du": 1e-4,
+        "tol_du": 1e-3,
+        "max_iter_ls": 4,
         "min_step_size": 1e-8,
     }
     if hessian == "exact":
@@ -74,7 +77,7 @@ _IPOPT = {
     "error_on_fail": False,
 }
 _JIT = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}}
-_QRQP = dict(_QUIET_QP)
+_QRQP = {**_QUIET_QP, "max_iter": 200}
 _OSQP = {"osqp": {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000}, "error_on_fail": False}
 _QPOASES = {"printLevel": "none", "error_on_fail": False, "sparse": False}
 
@@ -104,7 +107,11 @@ def cache_dir() -> Path:
 def _nlpsol(problem: Problem, variant: Variant, name: str) -> ca.Function:
     opts = dict(variant.opts)
     if variant.hessian == "gn":
-        opts["hess_lag"] = problem.gn_hessian
+        hess = problem.gn_hessian
+        if variant.plugin == "ipopt":  # IPOPT takes the upper triangle
+            args = [ca.MX.sym(n, hess.sparsity_in(i)) for i, n in enumerate(hess.name_in())]
+            hess = ca.Function("nlp_hess_l", args, [ca.triu(hess(*args))], hess.name_in(), ["triu_hess_gamma_x_x"])
+        opts["hess_lag"] = hess
     nlp = {"x": problem.x, "p": problem.p, "f": problem.f, "g": problem.g}
     return ca.nlpsol(name, variant.plugin, nlp, opts)
 
@@ -174,32 +181,32 @@ class PrcSolver:
         self.problem = problem
         self.variant = VARIANTS[variant]
         self.fn, self.mode = make_solver_function(problem, self.variant, directory)
-        ng = problem.g.shape[0]
-        self.lbg = np.full(ng, -np.inf)
-        self.ubg = np.zeros(ng)  # g = |.|^2 - bound^2 <= 0
-        self.tol = 0.05  # (m/s)^2 or (m/s^2)^2 of bound violation tolerated (the command is clipped after)
-        self._lam_g = np.zeros(ng)
+        self.box_scale = 1.0  # the box is +-box_scale * u_max (tests set it < 0 to force an infeasible solve)
+        self._lam_x = np.zeros(2 * problem.dims.horizon)
 
     def solve(self, pvec: np.ndarray, u_guess: np.ndarray) -> SolveResult:
         P = self.problem.dims.horizon
         x0 = np.asarray(u_guess, dtype=float).reshape(2, P).ravel(order="F")
         t0 = time.perf_counter()
         try:
-            out = self.fn(x0=x0, p=pvec, lbg=self.lbg, ubg=self.ubg, lam_g0=self._lam_g)
+            box = self.box_scale * float(pvec[self.problem.layout.slices["u_max"][0]][0])
+            if not box >= 0.0:
+                raise RuntimeError("empty box: lbx > ubx")
+            out = self.fn(x0=np.clip(x0, -box, box), p=pvec, lbx=-box, ubx=box, lam_x0=self._lam_x)
         except RuntimeError as exc:  # CasADi refuses NaN inputs, a QP blows up, ...
             return SolveResult(np.zeros((2, P)), False, f"error: {str(exc).splitlines()[0][:60]}", 0.0, np.nan)
         dt = time.perf_counter() - t0
         x = np.asarray(out["x"]).ravel()
-        g = np.asarray(out["g"]).ravel()
         f = float(out["f"])
         u = x.reshape(P, 2).T
         if not (np.all(np.isfinite(x)) and np.isfinite(f)):
+            self.reset()
             return SolveResult(u, False, "non-finite", dt, f)
-        if np.any(g > self.ubg + self.tol):
+        if np.any(np.abs(x) > box * 1.01 + 1e-6):
             return SolveResult(u, False, "infeasible", dt, f)
-        lam = np.asarray(out["lam_g"]).ravel()
-        self._lam_g = np.where(np.isfinite(lam), lam, 0.0)
+        lam = np.asarray(out["lam_x"]).ravel()
+        self._lam_x = np.where(np.isfinite(lam), lam, 0.0)
         return SolveResult(u, True, "ok", dt, f)
 
     def reset(self) -> None:
-        self._lam_g[:] = 0.0
+        self._lam_x[:] = 0.0
