@@ -28,6 +28,7 @@ from companion.scenario import Scenario
 from sim_bridge.sil.truth import TruthTrack
 
 MOVING_MPS = 0.05
+ERROR_STEP_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -123,14 +124,27 @@ def _resample(track: TruthTrack, a: int, b: int, tau: float) -> np.ndarray:
     return out
 
 
+def _every(t: np.ndarray, a: int, b: int, step: float) -> list[int]:
+    """Indices in a..b at least `step` seconds apart."""
+    out, last = [], -np.inf
+    for k in range(a, b + 1):
+        if t[k] - last >= step - 1e-6:
+            out.append(k)
+            last = t[k]
+    return out
+
+
 def formation_errors(
     track: TruthTrack, scenario: Scenario, traces: list[ControllerTrace | None], a: int, b: int, d_ref: float
 ) -> np.ndarray:
-    """|p_i - p*_i| for every drone and mission sample where its controller's mode is known."""
+    """|p_i - p*_i| for every drone and mission sample where its controller's mode is known.
+
+    Sampled at most every ERROR_STEP_S: the control rate, where the reference changes.
+    """
     offsets, u_ref = scenario.offsets(), scenario.mission.u_ref
     n = track.drones
     errs = []
-    for k in range(a, b + 1):
+    for k in _every(track.t, a, b, ERROR_STEP_S):
         said = [tr.at(track.t[k]) if tr is not None else None for tr in traces]
         known = [s is not None for s in said]
         if not any(known):
