@@ -76,7 +76,7 @@ def test_alone_in_the_open_it_flies_u_ref_at_v_ref_and_publishes_its_plan():
     assert d.trajectory.shape == (15, 3) and d.trajectory_dt == pytest.approx(0.3)
     assert np.all(d.trajectory[:, 2] == 5.0)
     assert d.trajectory[0, 0] == pytest.approx(1.9 + 0.3, abs=0.05)
-    assert d.diagnostics["d_ref"] == pytest.approx(0.8) and d.diagnostics["width"] == -1.0
+    assert d.diagnostics["d_ref"] == pytest.approx(1.0) and d.diagnostics["width"] == -1.0
     assert d.solve_time_s > 0.0
 
 

@@ -119,7 +119,7 @@ def record(ticks: int, seed: int, solver: str) -> tuple[list[float], list[float]
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="swarm-companion bench prc", description=__doc__.split("\n")[0])
     ap.add_argument("--ticks", type=int, default=100, help="ticks of the scripted pass (x 5 drones solves)")
-    ap.add_argument("--reference", type=int, default=40, help="solves replayed through the SLSQP reference")
+    ap.add_argument("--reference", type=int, default=20, help="solves replayed through the SLSQP reference")
     ap.add_argument("--solver", default=DEFAULT_VARIANT, help=f"variant: {', '.join(VARIANTS)}")
     ap.add_argument("--compare", action="store_true", help="replay through every solver variant too (slow)")
     ap.add_argument("--seed", type=int, default=1)
@@ -133,7 +133,8 @@ def main(argv: list[str]) -> int:
     ok = sum(s == "ok" for s in statuses)
     d50, d99, dmax = _pct(decide_t)
     n50, n99, nmax = _pct([x for x in nlp_t if math.isfinite(x)])
-    print(f"PRC {args.solver}: {len(decide_t)} decisions ({ok} ok), build/load {build_s:.2f} s")
+    kinds = {k: statuses.count(k) for k in sorted(set(statuses))}
+    print(f"PRC {args.solver}: {len(decide_t)} decisions {kinds}, build/load {build_s:.2f} s")
     print(f"  decide()   p50 {d50:7.3f} ms  p99 {d99:7.3f} ms  max {dmax:7.3f} ms")
     print(f"  NLP solve  p50 {n50:7.3f} ms  p99 {n99:7.3f} ms  max {nmax:7.3f} ms")
 

@@ -58,13 +58,13 @@ class PrcParams(Strict):
     w_obs: float = Field(default=5.0, ge=0.0, description="J_o logistic obstacle weight")
     w_col: float = Field(default=2.0, ge=0.0, description="J_i inter-agent weight")
     w_u: float = Field(default=0.4, ge=0.0, description="J_u effort weight")
-    w_clear: float = Field(default=2000.0, ge=0.0, description="J_c clearance penalty weight (hard-ish)")
+    w_clear: float = Field(default=8000.0, ge=0.0, description="J_c clearance penalty weight (hard-ish)")
     w_bounds: float = Field(default=1000.0, ge=0.0, description="J_b penalty on |v| > v_max, |u| > u_max")
     alpha: float = Field(default=4.0, gt=0.0, description="logistic steepness, 1/m")
     beta: float = Field(default=3.0, gt=2.0, description="inter-agent cost within beta * r")
     margin_obstacle: float = Field(default=0.15, ge=0.0, description="clearance kept beyond r from obstacles, m")
-    margin_neighbour: float = Field(default=0.25, ge=0.0, description="clearance kept beyond 2r from neighbours, m")
-    d_ref: float | None = Field(default=None, gt=0.0, description="gap behind the leader in single file, m (4r)")
+    margin_neighbour: float = Field(default=0.4, ge=0.0, description="clearance kept beyond 2r from neighbours, m")
+    d_ref: float | None = Field(default=None, gt=0.0, description="gap behind the leader in single file, m (5r)")
     horizon_steps: int = Field(default=15, ge=2, le=60, description="P")
     step: float = Field(default=0.3, gt=0.0, le=2.0, description="prediction step, s")
     max_neighbours: int = Field(default=6, ge=1, le=32, description="neighbour slots in the NLP")
@@ -107,7 +107,7 @@ class PrcController:
         self.u_ref = u / np.hypot(*u)
         self.offsets = offsets
         self.slots = offsets_enu(offsets, self.u_ref)
-        self.d_ref = prm.d_ref or 4.0 * r
+        self.d_ref = prm.d_ref or 5.0 * r
         self.corridor = prm.block_corridor or r + 0.15
         self.width_params = WidthParams(eps=prm.dbscan_eps, min_samples=prm.dbscan_min_samples)
         self.reconf = Reconfiguration(

@@ -85,6 +85,7 @@ VARIANTS: dict[str, Variant] = {
     v.name: v
     for v in (
         Variant("ipopt-exact", "ipopt", "exact", "none", _IPOPT),
+        Variant("ipopt-exact-expand", "ipopt", "exact", "none", {**_IPOPT, "expand": True}),
         Variant("ipopt-exact-jit", "ipopt", "exact", "jit", {**_IPOPT, **_JIT}),
         Variant("ipopt-gn", "ipopt", "gn", "none", _IPOPT),
         Variant("sqp-qrqp-exact", "sqpmethod", "exact", "none", _sqp("qrqp", _QRQP, "exact")),
@@ -92,8 +93,8 @@ VARIANTS: dict[str, Variant] = {
         Variant("sqp-qrqp-gn-jit", "sqpmethod", "gn", "jit", {**_sqp("qrqp", _QRQP, "gn"), **_JIT}),
         Variant("sqp-osqp-gn", "sqpmethod", "gn", "none", _sqp("osqp", _OSQP, "gn")),
         Variant("sqp-qpoases-gn", "sqpmethod", "gn", "none", _sqp("qpoases", _QPOASES, "gn")),
-        Variant("sqp-qrqp-exact-codegen", "sqpmethod", "exact", "codegen", _sqp("qrqp", _QRQP, "exact")),
         Variant("sqp-qrqp-gn-codegen", "sqpmethod", "gn", "codegen", _sqp("qrqp", _QRQP, "gn")),
+        Variant("sqp-qrqp-gn-codegen-it8", "sqpmethod", "gn", "codegen", _sqp("qrqp", _QRQP, "gn", max_iter=8)),
     )
 }
 DEFAULT_VARIANT = "sqp-qrqp-gn-codegen"
@@ -181,6 +182,7 @@ class PrcSolver:
         self.problem = problem
         self.variant = VARIANTS[variant]
         self.fn, self.mode = make_solver_function(problem, self.variant, directory)
+        self._cost = ca.Function("prc_cost", [problem.x, problem.p], [problem.f]).expand()
         self.box_scale = 1.0  # the box is +-box_scale * u_max (tests set it < 0 to force an infeasible solve)
         self._lam_x = np.zeros(2 * problem.dims.horizon)
 
@@ -203,7 +205,13 @@ class PrcSolver:
             self.reset()
             return SolveResult(u, False, "non-finite", dt, f)
         if np.any(np.abs(x) > box * 1.01 + 1e-6):
-            return SolveResult(u, False, "infeasible", dt, f)
+            # qrqp's last step of an unfinished SQP can leave the box by a little: clip it back, and keep
+            # it only if it is still better than the warm start (a real-time iterate, re-solved next tick)
+            x = np.clip(x, -box, box)
+            f = float(self._cost(x, pvec))
+            if not f <= float(self._cost(np.clip(x0, -box, box), pvec)):
+                return SolveResult(x.reshape(P, 2).T, False, "infeasible", dt, f)
+            u = x.reshape(P, 2).T
         lam = np.asarray(out["lam_x"]).ravel()
         self._lam_x = np.where(np.isfinite(lam), lam, 0.0)
         return SolveResult(u, True, "ok", dt, f)
