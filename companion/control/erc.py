@@ -47,7 +47,7 @@ from pydantic import Field
 from companion.control.formation import formation_width
 from companion.control.reconfiguration import ReconfigParams, Reconfiguration
 from companion.control.references import formation_reference, leader_index, tailgating_reference
-from companion.control.types import ControllerSetup, Decision, Observation
+from companion.control.types import ControllerSetup, Decision, Observation, checked_geometry
 from companion.control.width import WidthParams, cluster_labels, estimate_width
 from companion.settings import Strict
 
@@ -148,16 +148,11 @@ class ErcController:
     name = "erc"
 
     def __init__(self, setup: ControllerSetup, params: ErcParams | None = None) -> None:
-        offsets = np.asarray(setup.offsets, dtype=float)
-        if offsets.ndim != 2 or offsets.shape[1] != 2 or not 0 <= setup.drone_id < len(offsets):
-            raise ValueError(f"drone_id {setup.drone_id} has no slot in offsets of shape {offsets.shape}")
-        u = np.asarray(setup.u_ref, dtype=float)[:2]
-        if not np.all(np.isfinite(u)) or np.hypot(*u) < 1e-9:
-            raise ValueError("u_ref must be a finite non-zero 2-D vector")
+        offsets, u_ref = checked_geometry(setup)
         self.setup = setup
         self.params = params or ErcParams()
         p, r = self.params, setup.radius
-        self.u_ref = u / np.hypot(*u)
+        self.u_ref = u_ref
         self.offsets = offsets
         self.alert_obstacle = p.alert_obstacle or 3.0 * r
         self.alert_neighbour = p.alert_neighbour or 4.0 * r

@@ -92,6 +92,17 @@ class ControllerSetup:
     dt: float  # control period, s
 
 
+def checked_geometry(setup: ControllerSetup) -> tuple[np.ndarray, np.ndarray]:
+    """The setup's (n, 2) slot offsets and unit travel direction; ValueError when they cannot be flown."""
+    offsets = np.asarray(setup.offsets, dtype=float)
+    if offsets.ndim != 2 or offsets.shape[1] != 2 or not 0 <= setup.drone_id < len(offsets):
+        raise ValueError(f"drone_id {setup.drone_id} has no slot in offsets of shape {offsets.shape}")
+    u = np.asarray(setup.u_ref, dtype=float)[:2]
+    if not np.all(np.isfinite(u)) or np.hypot(*u) < 1e-9:
+        raise ValueError("u_ref must be a finite non-zero 2-D vector")
+    return offsets, u / np.hypot(*u)
+
+
 def controller_setup(
     drone_id: int,
     size: int,

@@ -36,7 +36,7 @@ from companion.control.prc.problem import Dims, Problem, build_problem
 from companion.control.prc.solver import DEFAULT_VARIANT, VARIANTS, PrcSolver
 from companion.control.reconfiguration import ReconfigParams, Reconfiguration
 from companion.control.references import formation_reference, leader_index, tailgating_reference
-from companion.control.types import ControllerSetup, Decision, Observation
+from companion.control.types import ControllerSetup, Decision, Observation, checked_geometry
 from companion.control.width import WidthParams, estimate_width, lateral
 from companion.settings import Strict
 
@@ -93,18 +93,13 @@ class PrcController:
     name = "prc"
 
     def __init__(self, setup: ControllerSetup, params: PrcParams | None = None) -> None:
-        offsets = np.asarray(setup.offsets, dtype=float)
-        if offsets.ndim != 2 or offsets.shape[1] != 2 or not 0 <= setup.drone_id < len(offsets):
-            raise ValueError(f"drone_id {setup.drone_id} has no slot in offsets of shape {offsets.shape}")
-        u = np.asarray(setup.u_ref, dtype=float)[:2]
-        if not np.all(np.isfinite(u)) or np.hypot(*u) < 1e-9:
-            raise ValueError("u_ref must be a finite non-zero 2-D vector")
+        offsets, u_ref = checked_geometry(setup)
         self.setup = setup
         self.params = prm = params or PrcParams()
         if prm.solver not in VARIANTS:
             raise ValueError(f"prc: unknown solver {prm.solver!r}; allowed: {', '.join(VARIANTS)}")
         r = setup.radius
-        self.u_ref = u / np.hypot(*u)
+        self.u_ref = u_ref
         self.offsets = offsets
         self.slots = offsets_enu(offsets, self.u_ref)
         self.d_ref = prm.d_ref or 5.0 * r
