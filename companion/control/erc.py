@@ -45,16 +45,15 @@ import numpy as np
 from pydantic import Field
 
 from companion.control.formation import formation_width
-from companion.control.reconfiguration import ReconfigParams, Reconfiguration
+from companion.control.reconfiguration import Reconfiguration, ReconfigurationTuning
 from companion.control.references import formation_reference, leader_index, tailgating_reference
 from companion.control.types import ControllerSetup, Decision, Observation, checked_geometry
-from companion.control.width import WidthParams, cluster_labels, estimate_width
-from companion.settings import Strict
+from companion.control.width import cluster_labels, estimate_width
 
 _MIN_DIST = 0.05  # m: repulsion is evaluated no closer than this, so it stays finite
 
 
-class ErcParams(Strict):
+class ErcParams(ReconfigurationTuning):
     """ERC tuning. Distances default to multiples of the drone radius r when None."""
 
     k_form: float = Field(default=0.4, ge=0.0, description="formation gain per neighbour, 1/s")
@@ -65,13 +64,6 @@ class ErcParams(Strict):
     c_col: float = Field(default=2.0, ge=0.0, description="neighbour repulsion strength, m^3/s")
     alert_obstacle: float | None = Field(default=None, gt=0.0, description="obstacle alert radius, m (3r)")
     alert_neighbour: float | None = Field(default=None, gt=0.0, description="neighbour alert radius, m (4r)")
-    d_ref: float | None = Field(default=None, gt=0.0, description="gap behind the leader in single file, m (5r)")
-    lam: float = Field(default=12.0, gt=2.0, description="tailgating when the width <= lam * r")
-    exit_band: float = Field(default=0.4, ge=0.0, description="m above lam*r before leaving tailgating")
-    exit_hold_s: float = Field(default=0.5, ge=0.0, description="the wide passage must hold this long, s")
-    kappa_rise_rate: float = Field(default=0.5, gt=0.0, description="kappa's largest growth rate, 1/s")
-    dbscan_eps: float = Field(default=0.4, gt=0.0, description="DBSCAN radius for grouping points, m")
-    dbscan_min_samples: int = Field(default=2, ge=1)
     contact_band: float = Field(
         default=0.1, ge=0.0, description="obstacle contact = mean of returns this close to the nearest, m"
     )
@@ -156,15 +148,9 @@ class ErcController:
         self.offsets = offsets
         self.alert_obstacle = p.alert_obstacle or 3.0 * r
         self.alert_neighbour = p.alert_neighbour or 4.0 * r
-        self.d_ref = p.d_ref or 5.0 * r
-        self.width_params = WidthParams(eps=p.dbscan_eps, min_samples=p.dbscan_min_samples)
-        self.reconf = Reconfiguration(
-            r,
-            formation_width(offsets),
-            ReconfigParams(
-                lam=p.lam, exit_band=p.exit_band, exit_hold_s=p.exit_hold_s, kappa_rise_rate=p.kappa_rise_rate
-            ),
-        )
+        self.d_ref = p.gap(r)
+        self.width_params = p.width_params()
+        self.reconf = Reconfiguration(r, formation_width(offsets), p.reconfig_params())
         self._last_t: float | None = None
 
     # -- inputs ------------------------------------------------------------------------------

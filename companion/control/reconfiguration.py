@@ -24,7 +24,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from pydantic import Field
+
 from companion.control.types import Mode
+from companion.control.width import WidthParams
+from companion.settings import Strict
 
 
 @dataclass(frozen=True)
@@ -39,6 +43,27 @@ class ReconfigParams:
             raise ValueError("lam must be > 2 (a passage narrower than 2r fits no drone)")
         if self.exit_band < 0.0 or self.exit_hold_s < 0.0 or self.kappa_rise_rate <= 0.0:
             raise ValueError("exit_band and exit_hold_s must be >= 0, kappa_rise_rate > 0")
+
+
+class ReconfigurationTuning(Strict):
+    """The tuning every reconfiguring controller shares: the single-file gap, the mode switch, the width's DBSCAN."""
+
+    d_ref: float | None = Field(default=None, gt=0.0, description="gap behind the leader in single file, m (5r)")
+    lam: float = Field(default=12.0, gt=2.0, description="tailgating when the width <= lam * r")
+    exit_band: float = Field(default=0.4, ge=0.0, description="m above lam*r before leaving tailgating")
+    exit_hold_s: float = Field(default=0.5, ge=0.0, description="the wide passage must hold this long, s")
+    kappa_rise_rate: float = Field(default=0.5, gt=0.0, description="kappa's largest growth rate, 1/s")
+    dbscan_eps: float = Field(default=0.4, gt=0.0, description="DBSCAN radius for grouping points, m")
+    dbscan_min_samples: int = Field(default=2, ge=1)
+
+    def gap(self, radius: float) -> float:
+        return self.d_ref or 5.0 * radius
+
+    def width_params(self) -> WidthParams:
+        return WidthParams(eps=self.dbscan_eps, min_samples=self.dbscan_min_samples)
+
+    def reconfig_params(self) -> ReconfigParams:
+        return ReconfigParams(self.lam, self.exit_band, self.exit_hold_s, self.kappa_rise_rate)
 
 
 def kappa_law(width: float | None, formation_width: float, radius: float) -> float:

@@ -34,11 +34,10 @@ from pydantic import Field
 from companion.control.formation import formation_width, offsets_enu
 from companion.control.prc.problem import Dims, Problem, build_problem
 from companion.control.prc.solver import DEFAULT_VARIANT, VARIANTS, PrcSolver
-from companion.control.reconfiguration import ReconfigParams, Reconfiguration
+from companion.control.reconfiguration import Reconfiguration, ReconfigurationTuning
 from companion.control.references import formation_reference, leader_index, tailgating_reference
 from companion.control.types import ControllerSetup, Decision, Observation, checked_geometry
-from companion.control.width import WidthParams, estimate_width, lateral
-from companion.settings import Strict
+from companion.control.width import estimate_width, lateral
 
 _PROBLEMS: dict[Dims, Problem] = {}  # symbolic problems are immutable; built once per size per process
 
@@ -49,7 +48,7 @@ def _problem(dims: Dims) -> Problem:
     return _PROBLEMS[dims]
 
 
-class PrcParams(Strict):
+class PrcParams(ReconfigurationTuning):
     """PRC tuning. Weights start from the authors' (W_sep 2, W_dir 1, W_nav 5, W_u 0.4, W_obs 5, W_col 2)."""
 
     w_track: float = Field(default=2.0, ge=0.0, description="J_t tracking weight")
@@ -64,17 +63,11 @@ class PrcParams(Strict):
     beta: float = Field(default=3.0, gt=2.0, description="inter-agent cost within beta * r")
     margin_obstacle: float = Field(default=0.15, ge=0.0, description="clearance kept beyond r from obstacles, m")
     margin_neighbour: float = Field(default=0.4, ge=0.0, description="clearance kept beyond 2r from neighbours, m")
-    d_ref: float | None = Field(default=None, gt=0.0, description="gap behind the leader in single file, m (5r)")
     horizon_steps: int = Field(default=15, ge=2, le=60, description="P")
     step: float = Field(default=0.3, gt=0.0, le=2.0, description="prediction step, s")
     max_neighbours: int = Field(default=6, ge=1, le=32, description="neighbour slots in the NLP")
     max_points: int = Field(default=16, ge=4, le=72, description="obstacle points (angular sectors) in the NLP")
-    lam: float = Field(default=12.0, gt=2.0, description="tailgating when the width <= lam * r")
-    exit_band: float = Field(default=0.4, ge=0.0, description="m above lam*r before leaving tailgating")
-    exit_hold_s: float = Field(default=0.5, ge=0.0, description="the wide passage must hold this long, s")
     kappa_rise_rate: float = Field(default=0.4, gt=0.0, description="kappa's largest growth rate, 1/s")
-    dbscan_eps: float = Field(default=0.4, gt=0.0)
-    dbscan_min_samples: int = Field(default=2, ge=1)
     piece_radius: float = Field(
         default=0.5, gt=0.0, description="returns within this of a sector's nearest form its piece, m"
     )
@@ -102,19 +95,10 @@ class PrcController:
         self.u_ref = u_ref
         self.offsets = offsets
         self.slots = offsets_enu(offsets, self.u_ref)
-        self.d_ref = prm.d_ref or 5.0 * r
+        self.d_ref = prm.gap(r)
         self.corridor = prm.block_corridor or r + 0.15
-        self.width_params = WidthParams(eps=prm.dbscan_eps, min_samples=prm.dbscan_min_samples)
-        self.reconf = Reconfiguration(
-            r,
-            formation_width(offsets),
-            ReconfigParams(
-                lam=prm.lam,
-                exit_band=prm.exit_band,
-                exit_hold_s=prm.exit_hold_s,
-                kappa_rise_rate=prm.kappa_rise_rate,
-            ),
-        )
+        self.width_params = prm.width_params()
+        self.reconf = Reconfiguration(r, formation_width(offsets), prm.reconfig_params())
         self.dims = Dims(prm.horizon_steps, prm.max_neighbours, prm.max_points)
         self.problem = _problem(self.dims)
         self.solver = PrcSolver(self.problem, prm.solver)
