@@ -41,7 +41,8 @@ from sim_bridge.sil.scoring import ControllerTrace, mission_window, obstacle_cle
 from sim_bridge.sil.truth import TruthTrack
 
 DEFAULT_LIMITS = Limits()
-OPEN_FIELD_SETTLE_S = 10.0  # form-up time skipped by open_field_formation_error
+OPEN_FIELD_SETTLE_S = 10.0  # form-up time from the random start skipped by open_field_formation_error
+OPEN_FIELD_REFORM_S = 5.0  # re-forming time skipped after the swarm leaves single file
 
 
 def with_seed(scenario: Scenario, seed: int) -> Scenario:
@@ -122,21 +123,30 @@ class Flight:
         a, b, reached = mission_window(self.track, self.scenario)
         return float(self.track.t[b] - self.track.t[a]) if reached else math.inf
 
-    def open_field_mask(self, settle_s: float = OPEN_FIELD_SETTLE_S) -> np.ndarray:
+    def open_field_mask(
+        self, settle_s: float = OPEN_FIELD_SETTLE_S, reform_s: float = OPEN_FIELD_REFORM_S
+    ) -> np.ndarray:
         """(K,) ticks in the open after form-up, before the goal.
 
         Open: every drone in formation mode with kappa == 1 and none with a width
         estimate (nothing on both sides ahead; a controller that never reports "width"
-        leaves mode and kappa to decide). Form-up: the first `settle_s` seconds are
-        skipped, a fixed time rather than "until the error first drops below x" so a
-        swarm that never forms up is not excused. Ticks after every drone passed the
-        goal line are dropped (as the scoring's mission window does).
+        leaves mode and kappa to decide). Form-up, skipped: the first `settle_s` seconds
+        (from the random start) and the first `reform_s` seconds after the last drone
+        left single file (the formation is re-assembled from a line, as at the start: a
+        5-drone file at d_ref = 1 m closes up at v_max - v_ref = 0.5 m/s in about 4 s).
+        After a shrink the shape only rescales, so those ticks count at once. Fixed
+        times rather than "until the error first drops below x", so a swarm that never
+        forms up is not excused. Ticks after every drone passed the goal line are
+        dropped (as the scoring's mission window does).
         """
         along = self.positions[..., :2] @ self.scenario.mission.u_ref
         before_goal = ~np.all(along >= self.scenario.mission.goal_line, axis=1)
         full = np.abs(self.kappas - 1.0) < 1e-9
         open_ = np.all((self.modes == "formation") & full & np.isnan(self.widths), axis=1)
-        return open_ & (self.t >= settle_s) & before_goal
+        in_file = np.any(self.modes == "tailgating", axis=1)
+        last_file = np.maximum.accumulate(np.where(in_file, self.t, -np.inf))
+        reformed = self.t - last_file >= reform_s
+        return open_ & reformed & (self.t >= settle_s) & before_goal
 
     def formation_errors(self) -> np.ndarray:
         """(K, N) |p_i - p*_i| with the full (kappa = 1) formation reference of references.swarm_references."""

@@ -4,7 +4,8 @@
     (a pair closer than 2r, or a drone within r of a wall, as the scoring defines it),
     every drone past the goal line, mean formation error < 0.15 m over the open-field
     segments (`Flight.open_field_formation_error`: every drone in formation with kappa 1
-    and no width estimate, after the first 10 s of form-up).
+    and no width estimate, skipping the first 10 s of form-up from the random start and
+    the first 5 s of re-forming after the swarm left single file), over at least 1 s.
 (b) passage 1: kappa 1 in the open, shrinking through the narrowing, single file in the
     1 m part (x 10..15; all 5 tailgating at once, lateral spread under 2r, ordered along
     u_ref with gaps over 2r), the full formation again after it.
@@ -26,9 +27,7 @@ from sim_bridge.harness import Flight, fly_many
 
 CONTROLLER = os.environ.get("SWARM_ACCEPTANCE_CONTROLLER", "prc")
 SCENARIOS = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
-# Issue 3 asks for passages 1 and 2; PRC meets the bar on passage 1 today. Passage 2 joins
-# this tuple when it passes 10/10 too (see issue 3's notes: crowding at the 1 m gap).
-PASSAGES = ("thesis-passage-1",)
+PASSAGES = ("thesis-passage-1", "thesis-passage-2")
 SEEDS = list(range(1, 11))
 MAX_OPEN_FIELD_ERROR = 0.15  # m
 NARROW = (10.0, 15.0)  # x of the 1 m part of passage 1
@@ -79,8 +78,9 @@ def test_every_drone_passes_the_goal_line(passage):
 
 @pytest.mark.parametrize("passage", PASSAGES)
 def test_formation_error_in_the_open_is_small(passage):
+    ticks = {f.scenario.swarm.seed: int(f.open_field_mask().sum()) for f in flights(passage)}
+    assert min(ticks.values()) >= 10, f"{passage}: under 1 s of open field after form-up: {ticks}"
     errs = {f.scenario.swarm.seed: f.open_field_formation_error() for f in flights(passage)}
-    assert all(np.isfinite(e) for e in errs.values()), f"no open-field segment after form-up: {errs}"
     high = {s: round(e, 3) for s, e in errs.items() if e >= MAX_OPEN_FIELD_ERROR}
     assert not high, f"{passage}: open-field formation error >= {MAX_OPEN_FIELD_ERROR} m: {high}"
 

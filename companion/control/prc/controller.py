@@ -51,7 +51,7 @@ def _problem(dims: Dims) -> Problem:
 class PrcParams(ReconfigurationTuning):
     """PRC tuning. Weights start from the authors' (W_sep 2, W_dir 1, W_nav 5, W_u 0.4, W_obs 5, W_col 2)."""
 
-    w_track: float = Field(default=2.0, ge=0.0, description="J_t tracking weight")
+    w_track: float = Field(default=4.0, ge=0.0, description="J_t tracking weight")
     w_speed: float = Field(default=5.0, ge=0.0, description="J_s speed weight")
     w_dir: float = Field(default=1.0, ge=0.0, description="J_d direction weight")
     w_obs: float = Field(default=5.0, ge=0.0, description="J_o logistic obstacle weight")
@@ -326,8 +326,7 @@ class PrcController:
             pts_mask=pts_mask,
         )
         pvec = self.layout.pack(values)
-        guess = self._shifted_u(t)
-        res = self.solver.solve(pvec, guess)
+        res = self.solver.solve(pvec, self._starts(t, p, v_clip, v_ref, ref if has_ref else None))
 
         diag = {
             "width": -1.0 if width is None else width,
@@ -365,6 +364,31 @@ class PrcController:
         side = np.minimum(dist, abs(offset))
         fwd = np.maximum(dist - abs(offset), 0.0)
         return p + np.outer(np.sign(offset) * side, left) + np.outer(fwd, self.u_ref)
+
+    def _starts(self, t: float, p: np.ndarray, v: np.ndarray, v_ref: float, ref: np.ndarray | None) -> np.ndarray:
+        """(K, 2, P) candidate starts for the solver: the shifted previous plan, chase the reference (if any),
+        cruise along u_ref, hold, brake."""
+        P = self.params.horizon_steps
+        cruise = np.tile(self.u_ref * v_ref, (P, 1))
+        targets = [cruise, np.tile(v, (P, 1)), np.zeros((P, 2))]
+        if ref is not None:
+            targets.insert(0, ref)
+        return np.stack([self._shifted_u(t)] + [self._towards(p, v, target, ref is target) for target in targets])
+
+    def _towards(self, p: np.ndarray, v: np.ndarray, target: np.ndarray, chase: bool) -> np.ndarray:
+        """(2, P) accelerations (each axis within u_max) that bring the velocity to target[k] at step k,
+        or with `chase`, the position onto target[k] (a velocity towards it, closing in 1 s, within v_max)."""
+        h, u_max, v_max = self.params.step, self.setup.max_accel, self.setup.max_speed
+        u = np.zeros((2, self.params.horizon_steps))
+        for k in range(u.shape[1]):
+            want = target[k]
+            if chase:
+                want = target[k] - p
+                want = want * min(1.0, v_max / max(float(np.hypot(*want)), 1e-9))
+            u[:, k] = np.clip((want - v) / h, -u_max, u_max)
+            p = p + h * v + 0.5 * h * h * u[:, k]
+            v = v + h * u[:, k]
+        return u
 
     def _shifted_u(self, t: float) -> np.ndarray:
         """The previous plan's accelerations advanced by the time since it was made (last one held)."""

@@ -187,34 +187,44 @@ class PrcSolver:
         self._lam_x = np.zeros(2 * problem.dims.horizon)
 
     def solve(self, pvec: np.ndarray, u_guess: np.ndarray) -> SolveResult:
+        """Solve from the cheapest of the candidate starts `u_guess` ((2, P) or (K, 2, P)).
+
+        A few warm-started SQP iterations only refine the basin they start in: from the
+        previous plan alone a drone kept a plan that turned back at a gap's mouth (cost 57)
+        where flying on through cost 9. So the caller offers several starts (the shifted
+        plan, cruise, hold, brake), the cheapest by one cost evaluation each is solved
+        from, and the answer is kept only if it is no worse than that start.
+        """
         P = self.problem.dims.horizon
-        x0 = np.asarray(u_guess, dtype=float).reshape(2, P).ravel(order="F")
         t0 = time.perf_counter()
         try:
             box = self.box_scale * float(pvec[self.problem.layout.slices["u_max"][0]][0])
             if not box >= 0.0:
                 raise RuntimeError("empty box: lbx > ubx")
-            out = self.fn(x0=np.clip(x0, -box, box), p=pvec, lbx=-box, ubx=box, lam_x0=self._lam_x)
+            starts = np.clip(np.asarray(u_guess, dtype=float).reshape(-1, 2, P), -box, box)
+            costs = [float(self._cost(u.T.ravel(), pvec)) for u in starts]
+            best = int(np.argmin(np.where(np.isfinite(costs), costs, np.inf)))
+            x0, f0 = starts[best].T.ravel(), costs[best]
+            out = self.fn(x0=x0, p=pvec, lbx=-box, ubx=box, lam_x0=self._lam_x)
         except RuntimeError as exc:  # CasADi refuses NaN inputs, a QP blows up, ...
             return SolveResult(np.zeros((2, P)), False, f"error: {str(exc).splitlines()[0][:60]}", 0.0, np.nan)
         dt = time.perf_counter() - t0
         x = np.asarray(out["x"]).ravel()
         f = float(out["f"])
-        u = x.reshape(P, 2).T
         if not (np.all(np.isfinite(x)) and np.isfinite(f)):
             self.reset()
-            return SolveResult(u, False, "non-finite", dt, f)
+            return SolveResult(x.reshape(P, 2).T, False, "non-finite", dt, f)
         if np.any(np.abs(x) > box * 1.01 + 1e-6):
-            # qrqp's last step of an unfinished SQP can leave the box by a little: clip it back, and keep
-            # it only if it is still better than the warm start (a real-time iterate, re-solved next tick)
+            # qrqp's last step of an unfinished SQP can leave the box by a little: clip it back
             x = np.clip(x, -box, box)
             f = float(self._cost(x, pvec))
-            if not f <= float(self._cost(np.clip(x0, -box, box), pvec)):
+        if not f <= f0:  # an unfinished SQP can end worse than it began: keep the start, re-solved next tick
+            if not np.isfinite(f0):
                 return SolveResult(x.reshape(P, 2).T, False, "infeasible", dt, f)
-            u = x.reshape(P, 2).T
+            x, f = x0, f0
         lam = np.asarray(out["lam_x"]).ravel()
         self._lam_x = np.where(np.isfinite(lam), lam, 0.0)
-        return SolveResult(u, True, "ok", dt, f)
+        return SolveResult(x.reshape(P, 2).T, True, "ok", dt, f)
 
     def reset(self) -> None:
         self._lam_x[:] = 0.0
