@@ -161,7 +161,7 @@ def test_an_overrun_counts_as_a_failure():
 def test_without_a_c_compiler_the_uncompiled_solver_is_used(tmp_path, monkeypatch):
     monkeypatch.setattr(shutil, "which", lambda *_a, **_k: None)
     pb = _problem(Dims(horizon=4, neighbours=1, points=4))
-    fn, mode = prc_solver.make_solver_function(pb, prc_solver.VARIANTS[prc_solver.DEFAULT_VARIANT], tmp_path)
+    _fn, _cost, mode = prc_solver.make_solver_function(pb, prc_solver.VARIANTS[prc_solver.DEFAULT_VARIANT], tmp_path)
     assert mode == "casadi-vm" and not list(tmp_path.glob("*.so"))
 
 

@@ -3,8 +3,8 @@
 Five drones fly a scripted pass along the thesis' passage 1 (pentagon shrinking with
 the width, state noise), each with its own PrcController fed a 72-beam scan of the
 scenario's walls and its 4 neighbours' predicted trajectories; every decide() is timed
-as a whole and for the NLP solve alone. The same parameter vectors and warm starts are
-then solved by the reference (`prc/reference.py`: numpy cost, SLSQP, finite-difference
+as a whole and for the NLP solve alone (with the choice of its start). The same
+parameter vectors, from the same chosen start, are then solved by the reference (`prc/reference.py`: numpy cost, SLSQP, finite-difference
 gradients) on a subset. `--compare` replays them through every solver variant of
 `prc/solver.py` too. One core: BLAS/OpenMP pools at one thread, the process pinned.
 The last line printed is one JSON object.
@@ -145,7 +145,7 @@ def main(argv: list[str]) -> int:
     ours = PrcSolver(ctrl.problem, args.solver)
     for j in pick:
         pvec, guess = captured[j]
-        u_ref, dt_ref, _ = solve_slsqp(pvec, layout, guess.T.ravel())
+        u_ref, dt_ref, _ = solve_slsqp(pvec, layout, ours.start(pvec, guess)[0].T.ravel())  # the same start
         mine = ours.solve(pvec, guess)
         ref_t.append(dt_ref)
         c_ref, c_ours = reference_cost(u_ref, pvec, layout), reference_cost(mine.u.T.ravel(), pvec, layout)

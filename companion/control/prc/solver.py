@@ -23,6 +23,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -117,13 +118,18 @@ def _nlpsol(problem: Problem, variant: Variant, name: str) -> ca.Function:
     return ca.nlpsol(name, variant.plugin, nlp, opts)
 
 
+def _cost_function(problem: Problem) -> ca.Function:
+    """(x, p) -> J: picks the solver's start among candidates, so it is compiled with the solver."""
+    return ca.Function("prc_cost", [problem.x, problem.p], [problem.f], ["u", "p"], ["J"])
+
+
 def _key(problem: Problem, variant: Variant) -> str:
-    text = repr((problem.dims.key, variant.name, sorted(variant.opts.items(), key=str), ca.__version__))
+    text = repr(("solver+cost-v2", problem.dims.key, variant.name, sorted(variant.opts.items(), key=str), ca.__version__))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def _compile(problem: Problem, variant: Variant, directory: Path) -> Path:
-    """Generate C for the whole solver and build a shared library in `directory` (atomic rename)."""
+    """Generate C for the whole solver and its cost and build a shared library in `directory` (atomic rename)."""
     key = _key(problem, variant)
     lib = directory / f"prc_{key}.so"
     if lib.exists():
@@ -137,6 +143,7 @@ def _compile(problem: Problem, variant: Variant, directory: Path) -> Path:
         src = Path(tmp) / "prc_solver.c"
         cg = ca.CodeGenerator("prc_solver.c", {"with_header": False})
         cg.add(fn)
+        cg.add(_cost_function(problem))
         cg.generate(str(Path(tmp)) + os.sep)
         out = Path(tmp) / "prc_solver.so"
         subprocess.run(
@@ -149,19 +156,66 @@ def _compile(problem: Problem, variant: Variant, directory: Path) -> Path:
     return lib
 
 
-def make_solver_function(problem: Problem, variant: Variant, directory: Path | None = None) -> tuple[ca.Function, str]:
-    """The solver as a CasADi Function (x0, p, lbg, ubg, lam_g0 -> x, lam_g, f, g) and how it runs.
+def make_solver_function(
+    problem: Problem, variant: Variant, directory: Path | None = None
+) -> tuple[ca.Function, ca.Function, str]:
+    """The solver (x0, p, lbx, ubx, lam_x0 -> x, lam_x, f), the cost (x, p -> f), and how they run.
 
-    The returned tag is "codegen" when the compiled library loaded, else "casadi-vm"
-    (uncompiled fallback) or the variant's own mode.
+    The tag is "codegen" when the compiled library loaded, else "casadi-vm" (uncompiled
+    fallback) or the variant's own mode.
     """
     if variant.compiled == "codegen":
         try:
-            lib = _compile(problem, variant, directory or cache_dir())
-            return ca.external("prc_solver", str(lib)), "codegen"
+            lib = str(_compile(problem, variant, directory or cache_dir()))
+            return ca.external("prc_solver", lib), ca.external("prc_cost", lib), "codegen"
         except Exception:  # no compiler, a read-only cache, a failed build: run uncompiled
-            return _nlpsol(problem, variant, "prc_solver"), "casadi-vm"
-    return _nlpsol(problem, variant, "prc_solver"), variant.compiled
+            return _nlpsol(problem, variant, "prc_solver"), _cost_function(problem).expand(), "casadi-vm"
+    return _nlpsol(problem, variant, "prc_solver"), _cost_function(problem).expand(), variant.compiled
+
+
+class BufferedCall:
+    """A CasADi Function called through preallocated numpy buffers.
+
+    The plain Python call converts every argument and result to a DM and costs
+    ~0.13 ms even for an empty function, more than the compiled cost itself (~0.02 ms);
+    through `Function.buffer` the call is the C evaluation alone. Inputs keep their last
+    value until set again; results are copied out.
+    """
+
+    def __init__(self, fn: ca.Function) -> None:
+        self.fn = fn
+        self._lock = threading.Lock()
+        self._args = {n: np.zeros(fn.nnz_in(i)) for i, n in enumerate(fn.name_in())}
+        self._res = {n: np.zeros(fn.nnz_out(i)) for i, n in enumerate(fn.name_out())}
+        self._buf, self._trigger = fn.buffer()
+        for i, a in enumerate(self._args.values()):
+            self._buf.set_arg(i, memoryview(a))
+        for i, r in enumerate(self._res.values()):
+            self._buf.set_res(i, memoryview(r))
+
+    def __call__(self, **args: np.ndarray | float) -> dict[str, np.ndarray]:
+        with self._lock:
+            for name, value in args.items():
+                self._args[name][:] = value
+            self._trigger()
+            return {n: r.copy() for n, r in self._res.items()}
+
+
+_CALLS: dict[tuple, tuple[BufferedCall, BufferedCall, str]] = {}
+
+
+def _shared_calls(problem: Problem, variant: Variant, directory: Path | None) -> tuple[BufferedCall, BufferedCall, str]:
+    """Solver and cost calls, one pair per problem size and variant per process, shared by every PrcSolver.
+
+    A generated function checks its working memory out of a fixed pool, and a buffer
+    holds its checkout for good: one buffer per drone overran the pool (a segfault with
+    five drones in one process). Callers set every input on every call, so sharing is safe.
+    """
+    key = (problem.dims, variant.name, directory)
+    if key not in _CALLS:
+        fn, cost, mode = make_solver_function(problem, variant, directory)
+        _CALLS[key] = (BufferedCall(fn), BufferedCall(cost), mode)
+    return _CALLS[key]
 
 
 @dataclass
@@ -181,43 +235,56 @@ class PrcSolver:
             raise ValueError(f"unknown PRC solver {variant!r}; allowed: {', '.join(VARIANTS)}")
         self.problem = problem
         self.variant = VARIANTS[variant]
-        self.fn, self.mode = make_solver_function(problem, self.variant, directory)
-        self._cost = ca.Function("prc_cost", [problem.x, problem.p], [problem.f]).expand()
+        self.fn, self._cost_call, self.mode = _shared_calls(problem, self.variant, directory)
         self.box_scale = 1.0  # the box is +-box_scale * u_max (tests set it < 0 to force an infeasible solve)
         self._lam_x = np.zeros(2 * problem.dims.horizon)
 
-    def solve(self, pvec: np.ndarray, u_guess: np.ndarray) -> SolveResult:
-        """Solve from the cheapest of the candidate starts `u_guess` ((2, P) or (K, 2, P)).
+    def _box(self, pvec: np.ndarray) -> float:
+        box = self.box_scale * float(pvec[self.problem.layout.slices["u_max"][0]][0])
+        if not box >= 0.0:
+            raise RuntimeError("empty box: lbx > ubx")
+        return box
+
+    def _cost(self, x: np.ndarray, pvec: np.ndarray) -> float:
+        return float(self._cost_call(u=x, p=pvec)["J"][0])
+
+    def start(self, pvec: np.ndarray, u_guess: np.ndarray) -> tuple[np.ndarray, float]:
+        """The cheapest of the candidate starts `u_guess` ((2, P) or (K, 2, P)), clipped to the box, and its cost.
 
         A few warm-started SQP iterations only refine the basin they start in: from the
         previous plan alone a drone kept a plan that turned back at a gap's mouth (cost 57)
         where flying on through cost 9. So the caller offers several starts (the shifted
-        plan, cruise, hold, brake), the cheapest by one cost evaluation each is solved
-        from, and the answer is kept only if it is no worse than that start.
+        plan, chase the reference, cruise, hold, brake) and one cost evaluation each picks.
         """
+        P, box = self.problem.dims.horizon, self._box(pvec)
+        starts = np.clip(np.asarray(u_guess, dtype=float).reshape(-1, 2, P), -box, box)
+        costs = np.array([self._cost(u.T.ravel(), pvec) for u in starts])
+        best = int(np.argmin(np.where(np.isfinite(costs), costs, np.inf)))
+        return starts[best], float(costs[best])
+
+    def solve(self, pvec: np.ndarray, u_guess: np.ndarray) -> SolveResult:
+        """Solve from the best of the candidate starts (`start`); an answer worse than its start is not kept."""
         P = self.problem.dims.horizon
         t0 = time.perf_counter()
         try:
-            box = self.box_scale * float(pvec[self.problem.layout.slices["u_max"][0]][0])
-            if not box >= 0.0:
-                raise RuntimeError("empty box: lbx > ubx")
-            starts = np.clip(np.asarray(u_guess, dtype=float).reshape(-1, 2, P), -box, box)
-            costs = [float(self._cost(u.T.ravel(), pvec)) for u in starts]
-            best = int(np.argmin(np.where(np.isfinite(costs), costs, np.inf)))
-            x0, f0 = starts[best].T.ravel(), costs[best]
+            if not np.all(np.isfinite(pvec)):
+                raise RuntimeError("non-finite parameters")
+            box = self._box(pvec)
+            u0, f0 = self.start(pvec, u_guess)
+            x0 = u0.T.ravel()
             out = self.fn(x0=x0, p=pvec, lbx=-box, ubx=box, lam_x0=self._lam_x)
         except RuntimeError as exc:  # CasADi refuses NaN inputs, a QP blows up, ...
             return SolveResult(np.zeros((2, P)), False, f"error: {str(exc).splitlines()[0][:60]}", 0.0, np.nan)
         dt = time.perf_counter() - t0
         x = np.asarray(out["x"]).ravel()
-        f = float(out["f"])
+        f = float(out["f"][0])
         if not (np.all(np.isfinite(x)) and np.isfinite(f)):
             self.reset()
             return SolveResult(x.reshape(P, 2).T, False, "non-finite", dt, f)
         if np.any(np.abs(x) > box * 1.01 + 1e-6):
             # qrqp's last step of an unfinished SQP can leave the box by a little: clip it back
             x = np.clip(x, -box, box)
-            f = float(self._cost(x, pvec))
+            f = self._cost(x, pvec)
         if not f <= f0:  # an unfinished SQP can end worse than it began: keep the start, re-solved next tick
             if not np.isfinite(f0):
                 return SolveResult(x.reshape(P, 2).T, False, "infeasible", dt, f)
