@@ -1,4 +1,4 @@
-"""The main job: `swarm-sil run` flies 5 drones through the default scenario as separate processes."""
+"""The main job: `swarm-sil run` flies 5 drones through the default scenario as separate processes (PRC, and ERC)."""
 
 from __future__ import annotations
 
@@ -13,16 +13,22 @@ from sim_bridge.sil.truth import read_truth
 
 
 @pytest.mark.timeout(400)
-def test_default_scenario_five_drones_succeeds(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("controller", "base"),
+    [(None, 23000), ("erc", 29000)],  # None: the default, PRC; ERC is the baseline
+)
+def test_default_scenario_five_drones_succeeds(tmp_path: Path, controller: str | None, base: int) -> None:
     out = tmp_path / "run"
+    flags = [] if controller is None else ["--controller", controller]
     proc = subprocess.run(
-        [sys.executable, "-m", "sim_bridge.sil.cli", "run", "--out", str(out),
-         "--mavlink-base-port", "23540", "--zenoh-base-port", "23447"],
+        [sys.executable, "-m", "sim_bridge.sil.cli", "run", "--out", str(out), *flags,
+         "--mavlink-base-port", str(base + 540), "--zenoh-base-port", str(base + 447)],
         capture_output=True, text=True, timeout=380,
     )  # fmt: skip
     metrics = json.loads((out / "metrics.json").read_text())
     assert proc.returncode == 0, f"{metrics}\n{proc.stdout}\n{proc.stderr}"
     assert metrics["scenario"] == "thesis-passage-1" and metrics["drones"] == 5
+    assert metrics["controller"] == (controller or "prc")
     assert metrics["success"] is True and metrics["collisions"] == 0
     assert metrics["min_separation_m"] >= 0.4 and metrics["min_obstacle_clearance_m"] >= 0.0
     for key in ("mean_order", "mean_speed_mps", "mean_formation_error_m", "acceleration_cost", "travel_time_s"):

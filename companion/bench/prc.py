@@ -1,7 +1,7 @@
 """`swarm-companion bench prc`: PRC solve times against the authors' way (SciPy SLSQP), side by side.
 
-Five drones fly a scripted pass along the thesis' passage 1 (pentagon shrinking with
-the width, state noise), each with its own PrcController fed a 72-beam scan of the
+Five drones fly a scripted pass along the thesis' passage 1 (the pentagon scaled by
+the kappa law, single file where the width is at or below lam * r, state noise), each with its own PrcController fed a 72-beam scan of the
 scenario's walls and its 4 neighbours' predicted trajectories; every decide() is timed
 as a whole and for the NLP solve alone (with the choice of its start). The same
 parameter vectors, from the same chosen start, are then solved by the reference (`prc/reference.py`: numpy cost, SLSQP, finite-difference
@@ -24,11 +24,14 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
+from companion.control.formation import formation_width  # noqa: E402
 from companion.control.prc.controller import PrcController, PrcParams  # noqa: E402
 from companion.control.prc.reference import cost as reference_cost  # noqa: E402
 from companion.control.prc.reference import solve_slsqp  # noqa: E402
 from companion.control.prc.solver import DEFAULT_VARIANT, VARIANTS, PrcSolver  # noqa: E402
+from companion.control.reconfiguration import kappa_law  # noqa: E402
 from companion.control.types import NeighbourState, Observation, controller_setup  # noqa: E402
+from companion.errors import UserError  # noqa: E402
 from companion.geometry import polygon_edges, ray_distances  # noqa: E402
 from companion.scenario import load_scenario  # noqa: E402
 
@@ -73,7 +76,8 @@ def record(ticks: int, seed: int, solver: str) -> tuple[list[float], list[float]
     edges = polygon_edges(sc.polygons())
     angles = np.linspace(0.0, 2 * np.pi, 72, endpoint=False)
     slots = setups[0].offsets  # [forward, left], u_ref = +x here
-    wf = float(np.ptp(slots[:, 1]))
+    wf, radius, prm = formation_width(slots), sc.vehicle.radius, PrcParams()
+    file_ = np.column_stack([-prm.gap(radius) * np.arange(n), np.zeros(n)])  # single file behind drone 0
     decide_t, nlp_t, statuses = [], [], []
     prev: list[Observation | None] = [None] * n
     decisions = [None] * n
@@ -82,18 +86,19 @@ def record(ticks: int, seed: int, solver: str) -> tuple[list[float], list[float]
         cx = -4.0 + 13.0 * k / max(ticks - 1, 1)  # x -4 .. 9: open, then the narrowing
         lower = np.interp(cx, [0.0, 5.0, 15.0], [1.0, 2.5, 2.5])
         upper = np.interp(cx, [0.0, 10.0, 15.0], [5.0, 3.5, 3.5])
-        kappa = float(np.clip((upper - lower - 0.6) / wf, 0.15, 1.0))
+        # the swarm as the thesis' law places it: the pentagon scaled by kappa, single file at or below lam * r
+        width = upper - lower
+        mode = "formation" if width > prm.lam * radius else "tailgating"
+        kappa = kappa_law(width, wf, radius) if mode == "formation" else 0.0
         centre = np.array([cx, 0.5 * (lower + upper)])
-        pos = centre + kappa * slots + rng.normal(0.0, 0.05, slots.shape)
+        pos = centre + (kappa * slots if mode == "formation" else file_) + rng.normal(0.0, 0.05, slots.shape)
         vel = np.array([1.0, 0.0]) + rng.normal(0.0, 0.1, slots.shape)
         states = []
         for i in range(n):
             d = decisions[i]
             traj = d.trajectory if d is not None else np.zeros((0, 3))
             states.append(
-                NeighbourState(
-                    i, t - dt, np.r_[pos[i] - dt * vel[i], 5.0], np.r_[vel[i], 0.0], "formation", kappa, traj, 0.3
-                )
+                NeighbourState(i, t - dt, np.r_[pos[i] - dt * vel[i], 5.0], np.r_[vel[i], 0.0], mode, kappa, traj, 0.3)
             )
         for i, c in enumerate(ctrls):
             r = ray_distances(np.r_[pos[i], 5.0], angles, edges, sc.vehicle.sensing_range)
@@ -121,7 +126,13 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--ticks", type=int, default=100, help="ticks of the scripted pass (x 5 drones solves)")
     ap.add_argument("--reference", type=int, default=20, help="solves replayed through the SLSQP reference")
     ap.add_argument("--solver", default=DEFAULT_VARIANT, help=f"variant: {', '.join(VARIANTS)}")
-    ap.add_argument("--compare", action="store_true", help="replay through every solver variant too (slow)")
+    ap.add_argument(
+        "--compare",
+        nargs="?",
+        const="all",
+        default=None,
+        help="replay through every solver variant too (slow), or through the comma-separated ones named",
+    )
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args(argv)
     _one_core()
@@ -160,7 +171,11 @@ def main(argv: list[str]) -> int:
     table = {}
     if args.compare:
         print("solver variants on the same solves (NLP alone, warm-started as recorded):")
-        for name in VARIANTS:
+        names = list(VARIANTS) if args.compare == "all" else args.compare.split(",")
+        unknown = [v for v in names if v not in VARIANTS]
+        if unknown:
+            raise UserError(f"--compare: unknown variant {unknown[0]!r}; allowed: {', '.join(VARIANTS)}")
+        for name in names:
             t0 = time.perf_counter()
             sv = PrcSolver(ctrl.problem, name)
             build = time.perf_counter() - t0

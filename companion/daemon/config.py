@@ -35,7 +35,7 @@ class ZenohSection(Strict):
 
 
 class ControllerSection(Strict):
-    name: str = "erc"
+    name: str = "prc"
     rate_hz: float = Field(default=10.0, ge=1.0, le=100.0)
     params: dict[str, Any] = {}
 

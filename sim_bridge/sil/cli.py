@@ -17,7 +17,7 @@ from companion.control.registry import CONTROLLERS
 from companion.errors import UserError, run_cli
 from companion.scenario import DEFAULT_SCENARIO, SCENARIO_DIR, load_scenario
 
-DEFAULT_CONTROLLER = "erc"
+DEFAULT_CONTROLLER = "prc"
 
 
 def resolve_scenario(arg: str | None) -> Path:

@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
+from companion.control.registry import make_controller
+from companion.control.types import controller_setup
 from companion.errors import UserError
 from companion.link.px4 import VEHICLE_PORT_OFFSET
 from companion.scenario import Scenario
@@ -131,9 +133,13 @@ def run_sil(opt: SilOptions) -> dict:
     scenario_copy = opt.out / "scenario.toml"
     scenario_copy.write_bytes(opt.scenario_path.read_bytes())
 
+    # build one controller here first: the PRC's compiled solver is then in the cache when N
+    # companions start, instead of N compilers racing on the companion computer's cores
+    make_controller(opt.controller, controller_setup(0, n, sc.mission, sc.formation, sc.vehicle, 0.1))
     procs = ProcessGroup()
     outcome = "timeout"
-    signal.signal(signal.SIGTERM, _interrupt)
+    for sig in (signal.SIGINT, signal.SIGTERM):  # SIGINT too: a shell's background job starts with it ignored
+        signal.signal(sig, _interrupt)
     started = time.monotonic()
     try:
         sim = procs.start(

@@ -369,25 +369,28 @@ class PrcController:
         """(K, 2, P) candidate starts for the solver: the shifted previous plan, chase the reference (if any),
         cruise along u_ref, hold, brake."""
         P = self.params.horizon_steps
-        cruise = np.tile(self.u_ref * v_ref, (P, 1))
-        targets = [cruise, np.tile(v, (P, 1)), np.zeros((P, 2))]
+        velocities = np.stack([np.tile(w, (P, 1)) for w in (self.u_ref * v_ref, v, np.zeros(2))])  # (3, P, 2)
+        starts = [self._shifted_u(t)[None], self._towards(p, v, velocities, chase=False)]
         if ref is not None:
-            targets.insert(0, ref)
-        return np.stack([self._shifted_u(t)] + [self._towards(p, v, target, ref is target) for target in targets])
+            starts.append(self._towards(p, v, ref[None], chase=True))
+        return np.concatenate(starts)
 
-    def _towards(self, p: np.ndarray, v: np.ndarray, target: np.ndarray, chase: bool) -> np.ndarray:
-        """(2, P) accelerations (each axis within u_max) that bring the velocity to target[k] at step k,
-        or with `chase`, the position onto target[k] (a velocity towards it, closing in 1 s, within v_max)."""
+    def _towards(self, p: np.ndarray, v: np.ndarray, targets: np.ndarray, chase: bool) -> np.ndarray:
+        """(K, 2, P) accelerations (each axis within u_max) that bring the velocity to targets[:, k] at step k,
+        or with `chase`, the position onto targets[:, k] (a velocity towards it, closing in 1 s, within v_max)."""
         h, u_max, v_max = self.params.step, self.setup.max_accel, self.setup.max_speed
-        u = np.zeros((2, self.params.horizon_steps))
-        for k in range(u.shape[1]):
-            want = target[k]
+        K, P = targets.shape[:2]
+        u = np.empty((K, 2, P))
+        p, v = np.tile(p, (K, 1)), np.tile(v, (K, 1))
+        for k in range(P):
+            want = targets[:, k]
             if chase:
-                want = target[k] - p
-                want = want * min(1.0, v_max / max(float(np.hypot(*want)), 1e-9))
-            u[:, k] = np.clip((want - v) / h, -u_max, u_max)
-            p = p + h * v + 0.5 * h * h * u[:, k]
-            v = v + h * u[:, k]
+                want = want - p
+                want = want * np.minimum(1.0, v_max / np.maximum(np.hypot(want[:, 0], want[:, 1]), 1e-9))[:, None]
+            uk = np.minimum(np.maximum((want - v) / h, -u_max), u_max)
+            u[:, :, k] = uk
+            p = p + h * v + 0.5 * h * h * uk
+            v = v + h * uk
         return u
 
     def _shifted_u(self, t: float) -> np.ndarray:

@@ -87,7 +87,6 @@ VARIANTS: dict[str, Variant] = {
     for v in (
         Variant("ipopt-exact", "ipopt", "exact", "none", _IPOPT),
         Variant("ipopt-exact-expand", "ipopt", "exact", "none", {**_IPOPT, "expand": True}),
-        Variant("ipopt-exact-jit", "ipopt", "exact", "jit", {**_IPOPT, **_JIT}),
         Variant("ipopt-gn", "ipopt", "gn", "none", _IPOPT),
         Variant("sqp-qrqp-exact", "sqpmethod", "exact", "none", _sqp("qrqp", _QRQP, "exact")),
         Variant("sqp-qrqp-gn", "sqpmethod", "gn", "none", _sqp("qrqp", _QRQP, "gn")),
@@ -96,6 +95,7 @@ VARIANTS: dict[str, Variant] = {
         Variant("sqp-qpoases-gn", "sqpmethod", "gn", "none", _sqp("qpoases", _QPOASES, "gn")),
         Variant("sqp-qrqp-gn-codegen", "sqpmethod", "gn", "codegen", _sqp("qrqp", _QRQP, "gn")),
         Variant("sqp-qrqp-gn-codegen-it8", "sqpmethod", "gn", "codegen", _sqp("qrqp", _QRQP, "gn", max_iter=8)),
+        Variant("sqp-qrqp-gn-codegen-it3", "sqpmethod", "gn", "codegen", _sqp("qrqp", _QRQP, "gn", max_iter=3)),
     )
 }
 DEFAULT_VARIANT = "sqp-qrqp-gn-codegen"
@@ -124,7 +124,9 @@ def _cost_function(problem: Problem) -> ca.Function:
 
 
 def _key(problem: Problem, variant: Variant) -> str:
-    text = repr(("solver+cost-v2", problem.dims.key, variant.name, sorted(variant.opts.items(), key=str), ca.__version__))
+    text = repr(
+        ("solver+cost-v2", problem.dims.key, variant.name, sorted(variant.opts.items(), key=str), ca.__version__)
+    )
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
