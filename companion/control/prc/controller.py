@@ -4,8 +4,9 @@ Each tick: check the inputs, estimate the passage width (DBSCAN, `width.py`), up
 mode and kappa (`reconfiguration.py`), build the reference trajectory from the
 neighbours' shared predictions shifted by their age (`references.py`), reduce the
 lidar scan to the nearest return per angular sector, solve the NLP of `problem.py`
-warm-started from the previous plan shifted by the elapsed time, and send the first
-predicted velocity.
+from the cheapest of five starts (the previous plan shifted by the elapsed time, chase
+the reference, cruise along u_ref, hold the velocity, brake; see `PrcSolver.start`),
+and send the first predicted velocity.
 
 Where we go beyond the thesis, and why:
 - A wall that faces the drone inside its own corridor ahead ("blocked") counts as a
