@@ -156,9 +156,11 @@ class Flight:
             [np.linalg.norm(p[:, :2] - swarm_references(p, offsets, u_ref), axis=1) for p in self.positions]
         )
 
-    def open_field_formation_error(self, settle_s: float = OPEN_FIELD_SETTLE_S) -> float:
+    def open_field_formation_error(
+        self, settle_s: float = OPEN_FIELD_SETTLE_S, reform_s: float = OPEN_FIELD_REFORM_S
+    ) -> float:
         """Mean of |p_i - p*_i| over all drones and `open_field_mask` ticks; NaN when there are none."""
-        mask = self.open_field_mask(settle_s)
+        mask = self.open_field_mask(settle_s, reform_s)
         return float(self.formation_errors()[mask].mean()) if mask.any() else math.nan
 
 
