@@ -52,7 +52,7 @@ def _problem(dims: Dims) -> Problem:
 class PrcParams(ReconfigurationTuning):
     """PRC tuning. Weights start from the authors' (W_sep 2, W_dir 1, W_nav 5, W_u 0.4, W_obs 5, W_col 2)."""
 
-    w_track: float = Field(default=4.0, ge=0.0, description="J_t tracking weight")
+    w_track: float = Field(default=6.0, ge=0.0, description="J_t tracking weight")
     w_speed: float = Field(default=5.0, ge=0.0, description="J_s speed weight")
     w_dir: float = Field(default=1.0, ge=0.0, description="J_d direction weight")
     w_obs: float = Field(default=5.0, ge=0.0, description="J_o logistic obstacle weight")

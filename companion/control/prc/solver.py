@@ -161,7 +161,7 @@ def _compile(problem: Problem, variant: Variant, directory: Path) -> Path:
 def make_solver_function(
     problem: Problem, variant: Variant, directory: Path | None = None
 ) -> tuple[ca.Function, ca.Function, str]:
-    """The solver (x0, p, lbx, ubx, lam_x0 -> x, lam_x, f), the cost (x, p -> f), and how they run.
+    """The solver (x0, p, lbx, ubx, lam_x0 -> x, lam_x, f), the cost (u, p -> J), and how they run.
 
     The tag is "codegen" when the compiled library loaded, else "casadi-vm" (uncompiled
     fallback) or the variant's own mode.
@@ -239,7 +239,6 @@ class PrcSolver:
         self.variant = VARIANTS[variant]
         self.fn, self._cost_call, self.mode = _shared_calls(problem, self.variant, directory)
         self.box_scale = 1.0  # the box is +-box_scale * u_max (tests set it < 0 to force an infeasible solve)
-        self._lam_x = np.zeros(2 * problem.dims.horizon)
 
     def _box(self, pvec: np.ndarray) -> float:
         box = self.box_scale * float(pvec[self.problem.layout.slices["u_max"][0]][0])
@@ -274,14 +273,15 @@ class PrcSolver:
             box = self._box(pvec)
             u0, f0 = self.start(pvec, u_guess)
             x0 = u0.T.ravel()
-            out = self.fn(x0=x0, p=pvec, lbx=-box, ubx=box, lam_x0=self._lam_x)
+            # no multipliers carried over: the previous tick's belong to an unshifted plan (or another
+            # start), and qrqp repairing that stale active set set the p99 (4.2 ms, against 3.2 from none)
+            out = self.fn(x0=x0, p=pvec, lbx=-box, ubx=box, lam_x0=0.0)
         except RuntimeError as exc:  # CasADi refuses NaN inputs, a QP blows up, ...
             return SolveResult(np.zeros((2, P)), False, f"error: {str(exc).splitlines()[0][:60]}", 0.0, np.nan)
         dt = time.perf_counter() - t0
         x = np.asarray(out["x"]).ravel()
         f = float(out["f"][0])
         if not (np.all(np.isfinite(x)) and np.isfinite(f)):
-            self.reset()
             return SolveResult(x.reshape(P, 2).T, False, "non-finite", dt, f)
         if np.any(np.abs(x) > box * 1.01 + 1e-6):
             # qrqp's last step of an unfinished SQP can leave the box by a little: clip it back
@@ -291,9 +291,4 @@ class PrcSolver:
             if not np.isfinite(f0):
                 return SolveResult(x.reshape(P, 2).T, False, "infeasible", dt, f)
             x, f = x0, f0
-        lam = np.asarray(out["lam_x"]).ravel()
-        self._lam_x = np.where(np.isfinite(lam), lam, 0.0)
         return SolveResult(x.reshape(P, 2).T, True, "ok", dt, f)
-
-    def reset(self) -> None:
-        self._lam_x[:] = 0.0
