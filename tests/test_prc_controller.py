@@ -173,3 +173,27 @@ def test_positions_at_matches_position_at():
     np.testing.assert_allclose(s.positions_at(times), [s.position_at(t) for t in times])
     s0 = nb(4, (1.0, 2.0, 5.0), velocity=(0.5, -0.2, 0.0), t=1.0)
     np.testing.assert_allclose(s0.positions_at(times), [s0.position_at(t) for t in times])
+
+
+def test_the_solve_starts_from_the_cheapest_candidate_and_never_ends_worse_than_it():
+    c = fresh()
+    seen = {}
+    inner = c.solver.solve
+
+    def spy(pvec, guess):
+        seen.update(pvec=pvec, guess=guess)
+        return inner(pvec, guess)
+
+    c.solver.solve = spy
+    c.decide(obs(neighbours=[nb(1, (1.0, 4.0, 5.0))], points=wall(0.0, 4.0, 2.2)))
+    pvec, guess = seen["pvec"], seen["guess"]
+    assert guess.shape == (5, 2, c.params.horizon_steps)  # shifted plan, cruise, hold, brake, chase the reference
+    backwards = np.tile(np.array([[-2.0], [0.0]]), (1, c.params.horizon_steps))  # brake, then fly back
+    starts = np.concatenate([backwards[None], guess])
+    u0, f0 = c.solver.start(pvec, starts)
+    costs = [c.solver._cost(u.T.ravel(), pvec) for u in starts]
+    assert f0 == pytest.approx(min(costs)) and min(costs) < costs[0] and not np.allclose(u0, backwards)
+    res = c.solver.solve(pvec, starts)
+    assert res.ok and res.cost <= f0 + 1e-9
+    alone = c.solver.solve(pvec, backwards)  # offered only a bad start, the answer is no worse than it
+    assert alone.ok and alone.cost <= costs[0] + 1e-9
