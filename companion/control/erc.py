@@ -67,8 +67,6 @@ class ErcParams(ReconfigurationTuning):
     contact_band: float = Field(
         default=0.1, ge=0.0, description="obstacle contact = mean of returns this close to the nearest, m"
     )
-    k_alt: float = Field(default=1.0, ge=0.0, description="altitude P gain, 1/s")
-    max_climb: float = Field(default=1.0, gt=0.0, description="|vz| bound, m/s")
     response_time: float = Field(default=0.3, ge=0.0, description="autopilot velocity time constant, s")
     lead_time: float = Field(default=0.4, ge=0.0, le=2.0, description="behaviours act on positions this far ahead, s")
     form_cap: float = Field(default=0.5, ge=0.0, description="formation pull bounded by form_cap * v_ref")
@@ -244,8 +242,7 @@ class ErcController:
         v_des = v_des + v_obs + v_col
 
         # saturation: the change from the measured velocity, then the speed; vertical first
-        vz = float(np.clip(prm.k_alt * (s.altitude - pos3[2]), -prm.max_climb, prm.max_climb))
-        vz = float(np.clip(vz, -s.max_speed, s.max_speed))
+        vz = prm.climb_rate(s.altitude, float(pos3[2]), s.max_speed)
         step = np.nan_to_num(v_des - v, nan=0.0, posinf=0.0, neginf=0.0)
         step = _clip_norm(step, s.max_accel * max(dt, prm.response_time))
         v_h = _clip_norm(v + step, math.sqrt(max(s.max_speed**2 - vz**2, 0.0)))

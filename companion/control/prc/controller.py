@@ -74,8 +74,6 @@ class PrcParams(ReconfigurationTuning):
     )
     block_range: float = Field(default=2.5, ge=0.0, description="a facing wall this far ahead in the corridor blocks")
     block_corridor: float | None = Field(default=None, gt=0.0, description="corridor half-width, m (r + 0.15)")
-    k_alt: float = Field(default=1.0, ge=0.0, description="altitude P gain, 1/s")
-    max_climb: float = Field(default=1.0, gt=0.0, description="|vz| bound, m/s")
     solver: str = Field(default=DEFAULT_VARIANT, description="solver variant (see prc.solver.VARIANTS)")
     time_budget_s: float = Field(default=0.05, gt=0.0, description="a slower solve is replaced by the fallback")
     plan_max_age_s: float = Field(default=0.6, ge=0.0, description="the previous plan is reused this long at most")
@@ -403,16 +401,6 @@ class PrcController:
         at = np.clip(src + (t - self._plan_t), 0.0, src[-1])
         return np.array([np.interp(at, src, self._u[a]) for a in range(2)])
 
-    def _vertical(self, z: float) -> float:
-        prm = self.params
-        return float(
-            np.clip(
-                prm.k_alt * (self.setup.altitude - z),
-                -min(prm.max_climb, self.setup.max_speed),
-                min(prm.max_climb, self.setup.max_speed),
-            )
-        )
-
     def _decision(
         self,
         t0: float,
@@ -425,7 +413,7 @@ class PrcController:
         diag: dict[str, float],
     ) -> Decision:
         s = self.setup
-        vz = self._vertical(float(pos3[2]))
+        vz = self.params.climb_rate(s.altitude, float(pos3[2]), s.max_speed)
         limit = math.sqrt(max(s.max_speed**2 - vz**2, 0.0))
         n = float(np.hypot(*v_h))
         if not math.isfinite(n):
