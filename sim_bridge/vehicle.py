@@ -1,13 +1,16 @@
 """A PX4-like vehicle without sockets: arming, flight modes and failsafes as PX4 v1.16 does them.
 
-Only the behaviour a companion can observe is modelled (DESIGN.md section 3): arming
-checks, auto-disarm (COM_DISARM_PRFLT, COM_DISARM_LAND), takeoff to an AMSL-derived
-height then Hold, Land with disarm on touchdown (then Hold, a mode that allows arming
-again, as PX4's user-mode intention does after a landing), a simple RTL, and Offboard with PX4's
-admission rule (setpoints must already stream) and loss failsafe (COM_OF_LOSS_T ->
-Position mode). Mode names are the ones of `companion.link.px4`, so the encoding into
-HEARTBEAT.custom_mode has one implementation. Everything is driven by `step(dt, now)`
-with an explicit clock, so the state machine is unit-testable without real time.
+This is PX4's commander and navigator: it decides what the vehicle should do and says it
+as a `Target` (PX4's trajectory setpoint) for the cascaded controller; the physics
+(`sim_bridge.fleet`) flies it and writes the resulting `BodyState` back. Modelled:
+arming checks, auto-disarm (COM_DISARM_PRFLT, COM_DISARM_LAND), takeoff to an
+AMSL-derived height then Hold, Land with disarm on touchdown (then Hold, a mode that
+allows arming again, as PX4's user-mode intention does after a landing), a simple RTL,
+Offboard with PX4's admission rule (setpoints must already stream) and loss failsafe
+(COM_OF_LOSS_T -> COM_OBL_RC_ACT), injected failures (GPS, motors, lidar) and crashes.
+Mode names are the ones of `companion.link.px4`, so the encoding into
+HEARTBEAT.custom_mode has one implementation. `update(now)` runs on an explicit clock,
+so the state machine is unit-testable without real time.
 
 Frames: position and velocity are shared ENU; `heading` is the NED yaw (0 north,
 clockwise positive) because that is what MAVLink reports and commands.
@@ -17,14 +20,21 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import IntEnum
 
 import numpy as np
 
 from companion.frames import enu_to_ned
 from companion.link import px4
-from sim_bridge.dynamics import GROUND_Z, Limits, PointMass
+from sim_bridge.battery import Battery
+from sim_bridge.params import Params
+from sim_bridge.setpoint import Target
+
+GROUND_Z = 0.0  # the ground plane of the shared frame
+OFFBOARD_GAP_S = 0.5  # a longer gap between setpoints breaks the stream (PX4 needs > 2 Hz)
+OFFBOARD_ENGAGE_S = 1.0  # stream age PX4 wants before it engages offboard
+MOTORS = 4
 
 
 class Result(IntEnum):
@@ -47,39 +57,26 @@ class LandedState(IntEnum):
     LANDING = 4
 
 
-@dataclass(frozen=True)
-class Params:
-    """The PX4 parameters that shape what the companion sees (PX4 names in comments)."""
+@dataclass
+class BodyState:
+    """What the physics reports after each tick (the fleet writes it): shared ENU, NED attitude."""
 
-    takeoff_alt: float = 2.5  # MIS_TAKEOFF_ALT, m above home, used when takeoff param7 is NaN
-    takeoff_speed: float = 1.0  # MPC_TKO_SPEED, m/s
-    land_speed: float = 0.7  # MPC_LAND_SPEED, m/s
-    disarm_preflight_s: float = 10.0  # COM_DISARM_PRFLT
-    disarm_land_s: float = 2.0  # COM_DISARM_LAND (landed in a non-landing mode)
-    offboard_loss_s: float = 1.0  # COM_OF_LOSS_T
-    offboard_gap_s: float = 0.5  # a longer gap breaks the stream (PX4 needs > 2 Hz)
-    offboard_engage_s: float = 1.0  # stream age PX4 wants before it engages offboard
-    rtl_alt: float = 5.0  # RTL_RETURN_ALT above home (PX4 default 60 m; 5 suits a swarm demo)
-    cruise_speed: float = 5.0  # MPC_XY_CRUISE
-    position_gain: float = 1.2  # position loop P gain, 1/s (with tau 0.3: damping ~0.8)
-    yaw_tau: float = 0.3  # heading tracking time constant, s
-    max_yaw_rate: float = math.radians(90.0)  # MPC_YAWRAUTO_MAX-like, rad/s
-
-
-@dataclass(frozen=True)
-class Setpoint:
-    """An offboard velocity setpoint as received: ENU velocity, optional NED yaw or yaw rate."""
-
-    t: float
-    vel: np.ndarray
-    yaw: float | None = None
-    yaw_rate: float | None = None
+    pos: np.ndarray
+    vel: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    acc: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    att: np.ndarray = field(default_factory=lambda: np.zeros(3))  # roll, pitch, yaw (NED heading), rad
+    rates: np.ndarray = field(default_factory=lambda: np.zeros(3))  # body p, q, r, rad/s
+    on_ground: bool = True
+    thrust: float = 0.0  # collective, fraction of the motors' maximum
 
 
 # Modes the vehicle can fly while armed (no RC, no mission: manual-style modes are refused).
 _FLYABLE = {"hold", "posctl", "altctl", "takeoff", "land", "rtl", "offboard"}
 _ARMABLE = _FLYABLE - {"land", "rtl"}  # PX4 refuses to arm in a landing mode
-_PHYSICS_DT = 0.025  # largest integration step, s (the simulator ticks at 40 Hz)
+_NEEDS_POSITION = {"hold", "posctl", "takeoff", "rtl", "offboard"}
+# COM_OBL_RC_ACT -> the mode offboard loss falls back to (no RC here: manual falls back to position)
+_OFFBOARD_LOSS_MODE = {0: "posctl", 1: "altctl", 2: "posctl", 3: "rtl", 4: "land", 5: "hold"}
+FAILURE_UNITS = ("gps", "lidar", "motor")
 
 
 def _wrap(a: float) -> float:
@@ -92,29 +89,32 @@ class Vehicle:
     def __init__(
         self,
         home_xy: tuple[float, float] | np.ndarray,
-        limits: Limits = Limits(),
-        params: Params = Params(),
+        params: Params | None = None,
         heading: float = 0.0,
         on_event: Callable[[str], None] | None = None,
     ) -> None:
         self.home = np.array([float(home_xy[0]), float(home_xy[1]), GROUND_Z])
-        self.body = PointMass(self.home, limits)
-        self.params = params
-        self.heading = _wrap(heading)
-        self.yaw_rate = 0.0
+        self.body = BodyState(self.home.copy(), att=np.array([0.0, 0.0, _wrap(heading)]))
+        self.params = params or Params()
         self.armed = False
+        self.crashed = False
         self.mode = "hold"
-        self.position_fix = True  # a GPS/EKF fix; always true for now, but arming checks it
+        self.failures: set[str] = set()  # "gps", "lidar", "motor1".."motor4"
+        self.battery = Battery()
         self.on_event = on_event
+        self._battery_warned = ""  # "", "low", "critical": what was already announced
+        self._last_update: float | None = None
         self._target = self.home.copy()  # anchor of hold / takeoff / land
+        self._yaw_hold = self.heading
         self._descending = False  # in a landing descent: disarm on touchdown
         self._rtl_phase = ""
         self._rtl_z = 0.0
-        self._takeoff_z = self.home[2] + params.takeoff_alt
+        self._takeoff_z = self.home[2] + self.params.takeoff_alt
         self._armed_at = 0.0
         self._flown = False  # left the ground since arming
         self._landed_since: float | None = None
-        self._sp: Setpoint | None = None
+        self._sp: Target | None = None
+        self._sp_t = -math.inf
         self._stream_start = 0.0
 
     # ---- observation -------------------------------------------------------------
@@ -127,8 +127,20 @@ class Vehicle:
         return self.body.vel
 
     @property
+    def heading(self) -> float:
+        return float(self.body.att[2])
+
+    @property
+    def yaw_rate(self) -> float:
+        return float(self.body.rates[2])
+
+    @property
     def on_ground(self) -> bool:
         return self.body.on_ground
+
+    @property
+    def position_fix(self) -> bool:
+        return "gps" not in self.failures
 
     @property
     def custom_mode(self) -> int:
@@ -149,28 +161,28 @@ class Vehicle:
         return enu_to_ned(self.pos - self.home), enu_to_ned(self.vel)
 
     def attitude(self) -> tuple[float, float, float]:
-        """(roll, pitch, yaw) rad: the tilt that would produce the current acceleration."""
-        a_n, a_e, _ = enu_to_ned(self.body.acc)
-        c, s = math.cos(self.heading), math.sin(self.heading)
-        a_fwd, a_right = a_n * c + a_e * s, -a_n * s + a_e * c
-        return math.atan2(a_right, 9.81), -math.atan2(a_fwd, 9.81), self.heading
+        roll, pitch, yaw = (float(a) for a in self.body.att)
+        return roll, pitch, yaw
+
+    def motors_failed(self) -> list[int]:
+        """0-based indices of the motors injected off."""
+        return [i for i in range(MOTORS) if f"motor{i + 1}" in self.failures]
 
     def stream_ok(self, now: float) -> bool:
         """PX4's offboard admission: setpoints arriving at > 2 Hz for about the last second."""
-        p = self.params
-        return (
-            self._sp is not None
-            and now - self._sp.t <= p.offboard_gap_s
-            and now - self._stream_start >= p.offboard_engage_s
-        )
+        return now - self._sp_t <= OFFBOARD_GAP_S and now - self._stream_start >= OFFBOARD_ENGAGE_S
 
     # ---- commands ------------------------------------------------------------------
     def arm(self, now: float, force: bool = False) -> Result:
         if self.armed:
             return Result.ACCEPTED
+        if self.crashed:
+            return Result.DENIED
         if not force:
             if not self.position_fix:
                 return Result.DENIED  # preflight check: no global position
+            if self.battery.remaining < self.params.battery_critical:
+                return Result.DENIED  # preflight check: battery critical
             if self.mode not in _ARMABLE or (self.mode == "offboard" and not self.stream_ok(now)):
                 return Result.DENIED
         self.armed = True
@@ -202,21 +214,20 @@ class Vehicle:
             return Result.ACCEPTED
         if name not in _FLYABLE:
             return Result.DENIED
+        if name in _NEEDS_POSITION and not self.position_fix:
+            return Result.DENIED
         if name == "offboard" and not self.stream_ok(now):
             return Result.TEMPORARILY_REJECTED
         if name == "rtl" and self.on_ground:
             return Result.DENIED
-        if name != self.mode:
-            self.mode = name
-            self._enter(name)
-            self._event(f"mode {name}")
+        self._switch(name)
         return Result.ACCEPTED
 
     def takeoff(self, now: float, target_z: float | None = None) -> Result:
         """MAV_CMD_NAV_TAKEOFF; target_z is shared-frame height (None/NaN: MIS_TAKEOFF_ALT above home)."""
         if target_z is None or not math.isfinite(target_z):
             target_z = self.home[2] + self.params.takeoff_alt
-        if target_z < GROUND_Z + 0.3:
+        if target_z < GROUND_Z + 0.3 or not self.position_fix or self.crashed:
             return Result.DENIED
         self._takeoff_z = target_z
         self.mode = "takeoff"
@@ -224,41 +235,84 @@ class Vehicle:
         self._event(f"takeoff to z={target_z:.2f}")
         return Result.ACCEPTED
 
-    def velocity_setpoint(
-        self, now: float, vel_enu: np.ndarray, yaw: float | None = None, yaw_rate: float | None = None
-    ) -> None:
-        """An offboard velocity setpoint; it counts for the stream whatever the current mode."""
-        if self._sp is None or now - self._sp.t > self.params.offboard_gap_s:
+    def offboard_setpoint(self, now: float, target: Target) -> None:
+        """An offboard setpoint (already decoded to ENU); it counts for the stream whatever the mode."""
+        if now - self._sp_t > OFFBOARD_GAP_S:
             self._stream_start = now
-        self._sp = Setpoint(now, np.array(vel_enu, dtype=float), yaw, yaw_rate)
+        self._sp, self._sp_t = target, now
+
+    def velocity_setpoint(self, now: float, vel_enu: np.ndarray, yaw: float | None = None) -> None:
+        """Shorthand for a velocity (+ optional heading) offboard setpoint."""
+        self.offboard_setpoint(now, Target.velocity(vel_enu, yaw=math.nan if yaw is None else yaw))
+
+    def inject_failure(self, unit: str, off: bool, instance: int = 0) -> Result:
+        """MAV_CMD_INJECT_FAILURE: `unit` in FAILURE_UNITS; for motors `instance` 1..4 (0: all)."""
+        if unit not in FAILURE_UNITS:
+            return Result.UNSUPPORTED
+        if unit == "motor":
+            if not 0 <= instance <= MOTORS:
+                return Result.DENIED
+            names = [f"motor{i}" for i in (range(1, MOTORS + 1) if instance == 0 else (instance,))]
+        else:
+            names = [unit]
+        for name in names:
+            (self.failures.add if off else self.failures.discard)(name)
+        self._event(f"failure injected: {', '.join(names)} {'off' if off else 'ok'}")
+        return Result.ACCEPTED
+
+    def crash(self, why: str) -> None:
+        """A collision: the motors stop for good (the vehicle falls and stays down)."""
+        if self.crashed:
+            return
+        self.crashed = True
+        self._sp = None
+        self._disarm(f"crashed: {why}")
 
     # ---- time ------------------------------------------------------------------------
-    def step(self, dt: float, now: float) -> None:
-        """Advance dt seconds ending at clock time now: failsafes, mode logic, then physics."""
+    def update(self, now: float) -> None:
+        """The commander's tick, after the physics wrote `body`: failsafes, landing, mode progress."""
+        if self._last_update is not None:
+            self.battery.step(max(0.0, now - self._last_update), self.body.thrust, self.armed)
+        self._last_update = now
         self._failsafes(now)
-        n = max(1, math.ceil(dt / _PHYSICS_DT - 1e-9))
-        h = dt / n
-        for _ in range(n):
-            was_airborne = not self.on_ground
-            self._update_heading(h)
-            self.body.step(self._velocity_command(), h)
-            if not self.on_ground:
-                self._flown = True
-                self._landed_since = None
-            elif self.armed and was_airborne and self._descending:
-                self._disarm("landed")
-                self.mode = "hold"
-                self._enter("hold")
-            self._mode_progress()
+        if not self.on_ground:
+            self._flown = True
+            self._landed_since = None
+        elif self.armed and self._flown and self._descending:
+            self._disarm("landed")
+            self.mode = "hold"
+            self._enter("hold")
+        self._mode_progress()
+
+    def target(self) -> Target | None:
+        """What the cascaded controller should fly now; None: motors off."""
+        if not self.armed:
+            return None
+        p = self.params
+        if self.mode == "offboard":
+            return self._sp if self._sp is not None else Target.velocity(np.zeros(3))
+        if not self.position_fix:  # no position: level, no horizontal command, descend
+            return Target.velocity(np.array([0.0, 0.0, -p.land_speed]), yaw=self._yaw_hold)
+        if self._descending:
+            pos = np.array([self._target[0], self._target[1], math.nan])
+            return Target(pos=pos, vel=np.array([math.nan, math.nan, -p.land_speed]), yaw=self._yaw_hold)
+        return Target(
+            pos=self._target.copy(),
+            yaw=self._yaw_hold,
+            max_speed_xy=p.cruise_speed,
+            max_speed_up=(p.takeoff_speed if self.mode == "takeoff" else math.nan),
+        )
 
     def _failsafes(self, now: float) -> None:
         p = self.params
         if not self.armed:
             return
-        if self.mode == "offboard" and (self._sp is None or now - self._sp.t > p.offboard_loss_s):
-            self.mode = "posctl"  # COM_OBL_RC_ACT 0: position mode
-            self._enter("posctl")
-            self._event("offboard setpoints lost -> posctl")
+        if self.mode == "offboard" and now - self._sp_t > p.offboard_loss_s:
+            fallback = _OFFBOARD_LOSS_MODE.get(int(p.offboard_loss_action), "posctl")
+            self._switch(fallback, "offboard setpoints lost")
+        if not self.position_fix and self.mode in _NEEDS_POSITION and not self.on_ground:
+            self._switch("land", "position lost")
+        self._battery_failsafe()
         if self.on_ground:
             if not self._flown and now - self._armed_at > p.disarm_preflight_s:
                 self._disarm("auto-disarm: no takeoff within COM_DISARM_PRFLT")
@@ -268,10 +322,26 @@ class Vehicle:
                 elif now - self._landed_since > p.disarm_land_s:
                     self._disarm("auto-disarm: landed (COM_DISARM_LAND)")
 
+    def _battery_failsafe(self) -> None:
+        p, left = self.params, self.battery.remaining
+        level = "critical" if left < p.battery_critical else "low" if left < p.battery_low else ""
+        if level and level != self._battery_warned:
+            self._battery_warned = level
+            self._event(f"battery {level}: {left * 100:.0f} % left")
+            action = {2: "land", 3: "rtl"}.get(int(p.battery_action))
+            if level == "critical" and action and not self.on_ground and self.mode != "land":
+                self._switch(action, "battery critical")
+
     # ---- internals --------------------------------------------------------------------
     def _event(self, text: str) -> None:
         if self.on_event is not None:
             self.on_event(text)
+
+    def _switch(self, name: str, why: str = "") -> None:
+        if name != self.mode:
+            self.mode = name
+            self._enter(name)
+            self._event(f"{why} -> {name}" if why else f"mode {name}")
 
     def _disarm(self, why: str) -> None:
         self.armed = False
@@ -284,6 +354,7 @@ class Vehicle:
         p = self.pos
         self._descending = name == "land"
         self._rtl_phase = ""
+        self._yaw_hold = self.heading
         if name == "takeoff":
             self._target = np.array([p[0], p[1], max(self._takeoff_z, p[2])])
         elif name == "rtl":
@@ -292,26 +363,6 @@ class Vehicle:
             self._target = np.array([p[0], p[1], self._rtl_z])
         else:
             self._target = p.copy()
-
-    def _toward(self, target: np.ndarray, speed_xy: float) -> np.ndarray:
-        v = self.params.position_gain * (target - self.pos)
-        n = math.hypot(float(v[0]), float(v[1]))
-        if n > speed_xy:
-            v[:2] *= speed_xy / n
-        return v
-
-    def _velocity_command(self) -> np.ndarray | None:
-        if not self.armed:
-            return None
-        p = self.params
-        if self.mode == "offboard":
-            return self._sp.vel.copy() if self._sp is not None else np.zeros(3)
-        v = self._toward(self._target, p.cruise_speed)
-        if self.mode == "takeoff":
-            v[2] = min(v[2], p.takeoff_speed)
-        elif self._descending:
-            v[2] = -p.land_speed
-        return v
 
     def _mode_progress(self) -> None:
         if not self.armed:
@@ -328,15 +379,3 @@ class Vehicle:
                 self._rtl_phase = "land"
                 self._descending = True
                 self._target = self.home.copy()
-
-    def _update_heading(self, h: float) -> None:
-        rate = 0.0
-        sp = self._sp
-        if self.armed and not self.on_ground and self.mode == "offboard" and sp is not None:
-            if sp.yaw is not None:
-                rate = _wrap(sp.yaw - self.heading) / self.params.yaw_tau
-            elif sp.yaw_rate is not None:
-                rate = sp.yaw_rate
-        rate = min(max(rate, -self.params.max_yaw_rate), self.params.max_yaw_rate)
-        self.yaw_rate = rate
-        self.heading = _wrap(self.heading + rate * h)

@@ -1,0 +1,93 @@
+"""The PX4 parameters a simulated vehicle honours: one table, read by the flight stack, served by MAVLink.
+
+Every field carries its PX4 name, range and type, so the parameter protocol, the mode
+logic and the cascaded controller read the same values and a client's PARAM_SET takes
+effect at once. Defaults are PX4 v1.16's unless the comment says otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+REAL = mavlink.MAV_PARAM_TYPE_REAL32
+INT = mavlink.MAV_PARAM_TYPE_INT32
+
+
+def _p(px4: str, default: float, lo: float, hi: float, kind: int = REAL, scale: float = 1.0) -> Any:
+    """A field shown to MAVLink as `px4` (value * scale: e.g. degrees for an angle kept in radians)."""
+    return field(default=default, metadata={"px4": px4, "min": lo, "max": hi, "type": kind, "scale": scale})
+
+
+_DEG = math.degrees(1.0)
+
+
+@dataclass
+class Params:
+    """Mutable on purpose: PARAM_SET changes a vehicle's behaviour in flight, as on PX4."""
+
+    # commander / navigator
+    takeoff_alt: float = _p("MIS_TAKEOFF_ALT", 2.5, 0.0, 80.0)  # m above home when takeoff param7 is NaN
+    takeoff_speed: float = _p("MPC_TKO_SPEED", 1.5, 0.1, 5.0)  # m/s
+    land_speed: float = _p("MPC_LAND_SPEED", 0.7, 0.1, 3.0)  # m/s
+    disarm_preflight_s: float = _p("COM_DISARM_PRFLT", 10.0, -1.0, 30.0)
+    disarm_land_s: float = _p("COM_DISARM_LAND", 2.0, -1.0, 30.0)  # landed in a non-landing mode
+    offboard_loss_s: float = _p("COM_OF_LOSS_T", 1.0, 0.0, 60.0)
+    offboard_loss_action: int = _p(
+        "COM_OBL_RC_ACT", 0, 0, 7, INT
+    )  # 0 position, 1 altitude, 2 manual, 3 rtl, 4 land, 5 hold
+    rtl_alt: float = _p("RTL_RETURN_ALT", 5.0, 0.0, 150.0)  # PX4 default 60 m; 5 m suits a swarm demo
+    failure_injection: int = _p("SYS_FAILURE_EN", 0, 0, 1, INT)  # MAV_CMD_INJECT_FAILURE accepted only when 1
+    battery_low: float = _p("BAT_LOW_THR", 0.15, 0.12, 0.5)  # fraction of capacity: warn
+    battery_critical: float = _p("BAT_CRIT_THR", 0.07, 0.05, 0.5)  # fraction: failsafe action
+    battery_action: int = _p("COM_LOW_BAT_ACT", 2, 0, 3, INT)  # 0 warn, 2 land, 3 rtl at critical
+    # multicopter position control (mc_pos_control), ENU inside, limits as in PX4
+    cruise_speed: float = _p("MPC_XY_CRUISE", 5.0, 0.0, 20.0)  # auto-mode horizontal speed
+    max_speed_xy: float = _p("MPC_XY_VEL_MAX", 12.0, 0.0, 20.0)
+    max_speed_up: float = _p("MPC_Z_VEL_MAX_UP", 3.0, 0.5, 8.0)
+    max_speed_down: float = _p("MPC_Z_VEL_MAX_DN", 1.5, 0.5, 4.0)
+    max_accel_xy: float = _p("MPC_ACC_HOR_MAX", 5.0, 2.0, 15.0)
+    max_accel_up: float = _p("MPC_ACC_UP_MAX", 4.0, 2.0, 15.0)
+    max_accel_down: float = _p("MPC_ACC_DOWN_MAX", 3.0, 2.0, 15.0)
+    tilt_max: float = _p("MPC_TILTMAX_AIR", math.radians(45.0), math.radians(20.0), math.radians(89.0), scale=_DEG)
+    pos_gain_xy: float = _p("MPC_XY_P", 0.95, 0.0, 2.0)
+    pos_gain_z: float = _p("MPC_Z_P", 1.0, 0.0, 2.0)
+    vel_p_xy: float = _p("MPC_XY_VEL_P_ACC", 1.8, 1.2, 5.0)
+    vel_i_xy: float = _p("MPC_XY_VEL_I_ACC", 0.4, 0.0, 60.0)
+    vel_d_xy: float = _p("MPC_XY_VEL_D_ACC", 0.2, 0.0, 2.0)
+    vel_p_z: float = _p("MPC_Z_VEL_P_ACC", 4.0, 2.0, 15.0)
+    vel_i_z: float = _p("MPC_Z_VEL_I_ACC", 2.0, 0.2, 3.0)
+    vel_d_z: float = _p("MPC_Z_VEL_D_ACC", 0.0, 0.0, 2.0)
+    hover_thrust: float = _p("MPC_THR_HOVER", 0.5, 0.1, 0.8)  # initial guess; the vehicle learns it in flight
+    thrust_min: float = _p("MPC_THR_MIN", 0.12, 0.05, 1.0)
+    thrust_max: float = _p("MPC_THR_MAX", 1.0, 0.0, 1.0)
+    yaw_gain: float = _p("MC_YAW_P", 2.8, 0.0, 5.0)
+    max_yaw_rate: float = _p("MPC_YAWRAUTO_MAX", math.radians(45.0), 0.0, math.radians(360.0), scale=_DEG)
+
+    def spec(self) -> list[tuple[str, str, dict]]:
+        """(PX4 name, attribute, metadata) in a fixed order: PARAM_VALUE's param_index."""
+        return [(f.metadata["px4"], f.name, dict(f.metadata)) for f in fields(self)]
+
+    def get(self, px4_name: str) -> float | None:
+        for name, attr, meta in self.spec():
+            if name == px4_name:
+                return float(getattr(self, attr)) * meta["scale"]
+        return None
+
+    def set(self, px4_name: str, value: float) -> str | None:
+        """Set from a MAVLink value (in PX4's units); returns why not, or None when set."""
+        for name, attr, meta in self.spec():
+            if name != px4_name:
+                continue
+            if not math.isfinite(value):
+                return f"{name}: not a finite number"
+            internal = value / meta["scale"]
+            if not meta["min"] - 1e-9 <= internal <= meta["max"] + 1e-9:
+                lo, hi = meta["min"] * meta["scale"], meta["max"] * meta["scale"]
+                return f"{name}: {value:g} outside {lo:g}..{hi:g}"
+            setattr(self, attr, int(round(internal)) if meta["type"] == INT else float(internal))
+            return None
+        return f"{px4_name}: unknown parameter"
