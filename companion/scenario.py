@@ -8,6 +8,7 @@ and the in-process harnesses all read scenarios through `load_scenario`.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from pydantic import Field, field_validator, model_validator
@@ -37,6 +38,14 @@ class SwarmSpec(Strict):
     start_positions: list[Vec2] | None = Field(default=None, description="explicit starts, one per drone")
 
 
+class WindSpec(Strict):
+    """Read by the simulator only (a real drone meets the real wind)."""
+
+    speed: float = Field(default=0.0, ge=0.0, le=25.0, description="steady wind, m/s")
+    from_deg: float = Field(default=0.0, ge=0.0, le=360.0, description="where it blows from: 0 north, 90 east")
+    turbulence: Literal["none", "light", "moderate", "severe"] = "none"
+
+
 class ObstacleSpec(Strict):
     polygon: list[Vec2]
 
@@ -59,6 +68,7 @@ class Scenario(Strict):
     vehicle: VehicleSpec = VehicleSpec()
     swarm: SwarmSpec = SwarmSpec()
     obstacles: list[ObstacleSpec] = []
+    wind: WindSpec = WindSpec()
 
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:

@@ -4,9 +4,10 @@ For tests and benchmarks: the same controllers (by registry name) and the same s
 (`sim_bridge.sil.scoring.score`) as the multi-process SIL, at a fraction of its cost.
 
 - Plant: per drone a double integrator whose velocity tracks the commanded velocity
-  first-order (time constant `tau`, horizontal / vertical acceleration bounded, as the
-  simulator's `PointMass`), integrated in `substeps` per control period; `tau = 0` is the
-  ideal plant (velocity = command at once, no acceleration bound).
+  first-order (time constant `tau`, horizontal / vertical acceleration bounded: roughly
+  what the simulator's JSBSim vehicle under its PX4-like velocity loop does), integrated in
+  `substeps` per control period; `tau = 0` is the ideal plant (velocity = command at once,
+  no acceleration bound).
 - Control at 1/dt (10 Hz): every drone decides from its own true state, the range points
   of `n_rays` beams ray-cast against the scenario (optional Gaussian range noise), and
   the NeighbourStates its neighbours built from their Decisions `neighbour_delay` ticks
@@ -36,11 +37,12 @@ from companion.control.registry import make_controller
 from companion.control.types import ControllerSetup, Decision, NeighbourState, Observation, controller_setup
 from companion.geometry import polygon_edges
 from companion.scenario import Scenario, load_scenario
-from sim_bridge.dynamics import Limits
 from sim_bridge.sil.scoring import ControllerTrace, mission_window, obstacle_clearance, pair_distances, score
 from sim_bridge.sil.truth import TruthTrack
 
-DEFAULT_LIMITS = Limits()
+PLANT_TAU = 0.3  # s, velocity tracking time constant of the lagged plant
+PLANT_MAX_ACCEL_XY = 3.0  # m/s^2
+PLANT_MAX_ACCEL_Z = 4.0
 OPEN_FIELD_SETTLE_S = 10.0  # form-up time from the random start skipped by open_field_formation_error
 OPEN_FIELD_REFORM_S = 5.0  # re-forming time skipped after the swarm leaves single file
 
@@ -175,9 +177,9 @@ def fly(
     *,
     seed: int | None = None,
     dt: float = 0.1,
-    tau: float = DEFAULT_LIMITS.tau,
-    max_accel: float = DEFAULT_LIMITS.max_accel_xy,
-    max_accel_z: float = DEFAULT_LIMITS.max_accel_z,
+    tau: float = PLANT_TAU,
+    max_accel: float = PLANT_MAX_ACCEL_XY,
+    max_accel_z: float = PLANT_MAX_ACCEL_Z,
     substeps: int = 5,
     n_rays: int = 72,
     range_noise: float = 0.0,

@@ -61,7 +61,7 @@ class Params:
     vel_p_z: float = _p("MPC_Z_VEL_P_ACC", 4.0, 2.0, 15.0)
     vel_i_z: float = _p("MPC_Z_VEL_I_ACC", 2.0, 0.2, 3.0)
     vel_d_z: float = _p("MPC_Z_VEL_D_ACC", 0.0, 0.0, 2.0)
-    hover_thrust: float = _p("MPC_THR_HOVER", 0.5, 0.1, 0.8)  # initial guess; the vehicle learns it in flight
+    hover_thrust: float = _p("MPC_THR_HOVER", 0.29, 0.1, 0.8)  # the bundled airframe's, as its airframe file would set
     thrust_min: float = _p("MPC_THR_MIN", 0.12, 0.05, 1.0)
     thrust_max: float = _p("MPC_THR_MAX", 1.0, 0.0, 1.0)
     yaw_gain: float = _p("MC_YAW_P", 2.8, 0.0, 5.0)

@@ -1,8 +1,9 @@
 """The real-time loop: N vehicles, N MAVLink endpoints, one selector, one clock.
 
 A single thread wakes for incoming datagrams (handled immediately, so setpoint timing is
-what the client sent) and on a 40 Hz tick, which advances physics and emits the
-streams; 40 Hz divides every stream period (1, 5, 10, 20 Hz) so rates are exact.
+what the client sent) and on a 50 Hz tick (PX4's position-control rate), which flies the
+fleet up to the wall clock (JSBSim at 250 Hz, five steps a tick), checks contacts and
+emits the streams.
 """
 
 from __future__ import annotations
@@ -14,15 +15,18 @@ from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from companion.frames import GeoOrigin
 from companion.scenario import Scenario
+from sim_bridge.collisions import Contact, ContactDetector
+from sim_bridge.fleet import Fleet, Wind
 from sim_bridge.lidar import Lidar
 from sim_bridge.mavlink_endpoint import VehicleEndpoint
 from sim_bridge.truth_log import TruthLog
 from sim_bridge.vehicle import Vehicle
 
-TICK_S = 0.025
-MAX_STEP_S = 0.5  # after a stall (suspended process) do not integrate a huge step
+TICK_S = 0.02
 
 
 class Simulator:
@@ -41,7 +45,7 @@ class Simulator:
         self.truth: TruthLog | None = None
         self._log = log or (lambda _text: None)
         self._stop = False
-        boot = time.monotonic()
+        self._boot = boot = time.monotonic()
         geo = GeoOrigin(scenario.origin.lat_deg, scenario.origin.lon_deg, scenario.origin.alt_m)
         lidar = Lidar(scenario.polygons(), scenario.vehicle.sensing_range)
         ux, uy = scenario.mission.u_ref
@@ -49,13 +53,22 @@ class Simulator:
         self.vehicles: list[Vehicle] = []
         self.endpoints: list[VehicleEndpoint] = []
         for i, start in enumerate(scenario.start_positions()):
-            say = self._say_for(i + 1)
-            v = Vehicle(start, heading=heading, on_event=say)
+            v = Vehicle(start, heading=heading)
+            ep = VehicleEndpoint(i, v, lidar, geo, base_port, boot, on_event=self._say_for(i + 1))
+            v.on_event = ep.vehicle_event  # vehicle events: the log and a STATUSTEXT to the client
             self.vehicles.append(v)
-            self.endpoints.append(VehicleEndpoint(i, v, lidar, geo, base_port, boot, on_event=say))
+            self.endpoints.append(ep)
+        w = scenario.wind
+        self.fleet = Fleet(self.vehicles, geo, Wind.from_heading(w.speed, w.from_deg, w.turbulence), clock=boot)
+        self.contacts = ContactDetector(scenario.polygons(), scenario.vehicle.radius)
+        self.contact_log: list[Contact] = []
 
     def _say_for(self, sysid: int) -> Callable[[str], None]:
         return lambda text: self._log(f"vehicle {sysid}: {text}")
+
+    def cut_link(self, index: int, start_s: float, duration_s: float) -> None:
+        """Cut vehicle `index`'s MAVLink link from `start_s` after start for `duration_s` seconds."""
+        self.endpoints[index].cut_link(self._boot + start_s, duration_s)
 
     def open(self) -> None:
         """Bind every socket (all or none) and open the truth log; raises UserError."""
@@ -79,7 +92,7 @@ class Simulator:
         sel = selectors.DefaultSelector()
         for ep in self.endpoints:
             sel.register(ep.sock, selectors.EVENT_READ, ep)  # type: ignore[arg-type]
-        start = last = next_tick = time.monotonic()
+        start = next_tick = time.monotonic()
         try:
             while not self._stop:
                 for key, _ in sel.select(max(0.0, next_tick - time.monotonic())):
@@ -87,13 +100,7 @@ class Simulator:
                 now = time.monotonic()
                 if now < next_tick:
                     continue
-                dt, last = min(now - last, MAX_STEP_S), now
-                for v in self.vehicles:
-                    v.step(dt, now)
-                for ep in self.endpoints:
-                    ep.send_due(now)
-                if self.truth is not None:
-                    self.truth.maybe_record(time.time(), self.vehicles)
+                self.tick(now)
                 next_tick += TICK_S
                 if next_tick < now:
                     next_tick = now + TICK_S
@@ -101,6 +108,22 @@ class Simulator:
                     break
         finally:
             sel.close()
+
+    def tick(self, now: float) -> None:
+        """Fly up to `now` (monotonic clock), crash what touched, send what is due."""
+        self.fleet.run_until(now)
+        self._check_contacts(now)
+        for ep in self.endpoints:
+            ep.send_due(now)
+        if self.truth is not None:
+            self.truth.maybe_record(time.time(), self.vehicles)
+
+    def _check_contacts(self, now: float) -> None:
+        for c in self.contacts.check(now, np.array([v.pos for v in self.vehicles])):
+            self.contact_log.append(c)
+            self._log(f"t={now - self._boot:.2f} s contact: {c.kind}, vehicles {[i + 1 for i in c.ids]}, {c.distance:.2f} m")
+            for i in c.ids:
+                self.vehicles[i].crash(c.describe(i))
 
     def stats(self) -> Counter[str]:
         total: Counter[str] = Counter()

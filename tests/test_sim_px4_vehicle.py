@@ -8,7 +8,7 @@ import time
 import pytest
 
 from companion.link import px4
-from companion.scenario import DEFAULT_SCENARIO, load_scenario
+from companion.scenario import SCENARIO_DIR, load_scenario
 from tests.sim_helpers import Client, mav, start_sim, stop_sim, wait_first_heartbeat
 
 BASE = 24540
@@ -17,7 +17,7 @@ BASE = 24540
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("sim")
-    proc = start_sim(tmp, DEFAULT_SCENARIO, 1, BASE)
+    proc = start_sim(tmp, SCENARIO_DIR / "open-field.toml", 1, BASE)  # nothing to fly into
     yield proc
     stop_sim(proc)
 
@@ -42,7 +42,7 @@ def test_px4_flight_sequence(client):
     assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
     c.wait_for("armed heartbeat", c.armed, 2.0)
 
-    origin_alt = load_scenario(DEFAULT_SCENARIO).origin.alt_m
+    origin_alt = load_scenario(SCENARIO_DIR / "open-field.toml").origin.alt_m
     assert c.command(mav.MAV_CMD_NAV_TAKEOFF, *[0.0] * 6, origin_alt + 5.0) == mav.MAV_RESULT_ACCEPTED
     c.wait_for("takeoff mode", lambda: c.mode() == "takeoff", 2.0)
     c.wait_for(

@@ -8,78 +8,74 @@ import numpy as np
 import pytest
 
 from sim_bridge.lidar import Lidar
+from sim_bridge.simulator import TICK_S
 from sim_bridge.vehicle import LandedState, Result, Vehicle
-
-DT = 0.025
-
-
-def run(
-    v: Vehicle, t: float, seconds: float, setpoint: tuple[float, float, float] | None = None, yaw: float | None = None
-) -> float:
-    """Advance the vehicle, streaming an ENU velocity setpoint at 20 Hz when given; returns the new time."""
-    end = t + seconds
-    while t < end - 1e-9:
-        if setpoint is not None and round(t / DT) % 2 == 0:
-            v.velocity_setpoint(t, np.array(setpoint), yaw=yaw)
-        t += DT
-        v.step(DT, t)
-    return t
+from tests.flight_rig import Rig, heading_error
 
 
-def airborne(z: float = 3.0) -> tuple[Vehicle, float]:
-    v = Vehicle((2.0, -1.0))
-    assert v.arm(0.0) == Result.ACCEPTED
-    assert v.takeoff(0.0, z) == Result.ACCEPTED
-    t = run(v, 0.0, 8.0)
-    assert v.mode == "hold" and abs(v.pos[2] - z) < 0.1
-    return v, t
+def airborne(z: float = 3.0) -> Rig:
+    rig = Rig([(2.0, -1.0)])
+    rig.airborne(z)
+    return rig
 
 
 def test_takeoff_default_height_and_landed_states():
-    v = Vehicle((0.0, 0.0))
-    assert v.landed_state == LandedState.ON_GROUND
-    v.arm(0.0)
-    assert v.takeoff(0.0, math.nan) == Result.ACCEPTED
+    rig = Rig()
+    v = rig.v
+    rig.run(0.5)
+    assert v.landed_state == LandedState.ON_GROUND and v.on_ground and abs(v.pos[2]) < 0.01  # sits on its feet
+    v.arm(rig.t)
+    assert v.takeoff(rig.t, math.nan) == Result.ACCEPTED
     assert v.landed_state == LandedState.TAKEOFF
-    t = run(v, 0.0, 1.0)
-    assert 0.6 < v.pos[2] < 1.1  # ~1 m/s climb
-    t = run(v, t, 6.0)
-    assert v.mode == "hold" and abs(v.pos[2] - 2.5) < 0.05 and v.landed_state == LandedState.IN_AIR
+    rig.run(1.0)
+    assert 0.5 < v.pos[2] < 1.6  # climbing at MPC_TKO_SPEED (1.5 m/s) after spool-up
+    rig.run(7.0)
+    assert v.mode == "hold" and abs(v.pos[2] - 2.5) < 0.12 and v.landed_state == LandedState.IN_AIR
 
 
 def test_auto_disarm_without_takeoff():
-    v = Vehicle((0.0, 0.0))
-    v.arm(0.0)
-    t = run(v, 0.0, 9.5)
-    assert v.armed
-    run(v, t, 1.0)
-    assert not v.armed
+    rig = Rig()
+    rig.v.arm(rig.t)
+    rig.run(9.5)
+    assert rig.v.armed
+    rig.run(1.0)
+    assert not rig.v.armed and "auto-disarm: no takeoff within COM_DISARM_PRFLT" in rig.events
 
 
 def test_arming_needs_position_fix():
-    v = Vehicle((0.0, 0.0))
-    v.position_fix = False
+    rig = Rig()
+    v = rig.v
+    v.inject_failure("gps", off=True)
     assert v.arm(0.0) == Result.DENIED and not v.armed
     assert v.arm(0.0, force=True) == Result.ACCEPTED
 
 
 def test_offboard_admission_follow_and_loss_failsafe():
-    v, t = airborne()
-    assert v.set_mode("offboard", t) == Result.TEMPORARILY_REJECTED and v.mode == "hold"
-    t = run(v, t, 0.6, (0.0, 0.0, 0.0))
-    assert v.set_mode("offboard", t) == Result.TEMPORARILY_REJECTED  # stream too young
-    t = run(v, t, 0.6, (0.0, 0.0, 0.0))
-    assert v.set_mode("offboard", t) == Result.ACCEPTED
-    t = run(v, t, 3.0, (1.0, 0.5, 0.0), yaw=math.radians(60))
-    assert np.allclose(v.vel, (1.0, 0.5, 0.0), atol=0.02)
-    assert abs(v.heading - math.radians(60)) < 0.02
-    stop = t
+    rig = airborne()
+    v = rig.v
+    assert v.set_mode("offboard", rig.t) == Result.TEMPORARILY_REJECTED and v.mode == "hold"
+    rig.run(0.6, (0.0, 0.0, 0.0))
+    assert v.set_mode("offboard", rig.t) == Result.TEMPORARILY_REJECTED  # stream too young
+    rig.run(0.6, (0.0, 0.0, 0.0))
+    assert v.set_mode("offboard", rig.t) == Result.ACCEPTED
+    rig.run(6.0, (1.0, 0.5, 0.0), yaw=math.radians(60))
+    assert np.allclose(v.vel, (1.0, 0.5, 0.0), atol=0.05)  # the PI velocity loop settles in a few seconds
+    assert heading_error(v.heading, math.radians(60)) < 0.03
+    stop = rig.t - TICK_S  # the last setpoint went out on the previous tick at the latest
     while v.mode == "offboard":
-        t = run(v, t, DT)
-    assert 0.9 <= t - stop <= 1.1 and v.mode == "posctl"  # COM_OF_LOSS_T after the last setpoint
+        rig.run(TICK_S)
+    assert 0.9 <= rig.t - stop <= 1.15 and v.mode == "posctl"  # COM_OF_LOSS_T after the last setpoint
     held = v.pos.copy()
-    t = run(v, t, 4.0)
-    assert np.linalg.norm(v.pos - held) < 0.6 and np.linalg.norm(v.vel) < 0.05  # stops and holds
+    rig.run(5.0)
+    assert np.linalg.norm(v.pos - held) < 0.8 and np.linalg.norm(v.vel) < 0.1  # brakes and holds
+
+
+def test_offboard_loss_action_follows_com_obl_rc_act():
+    rig = airborne()
+    rig.v.params.offboard_loss_action = 4  # land
+    rig.offboard()
+    rig.run(1.5)
+    assert rig.v.mode == "land"
 
 
 def test_disarmed_mode_change_always_accepted():
@@ -89,14 +85,15 @@ def test_disarmed_mode_change_always_accepted():
 
 
 def test_land_disarms_on_touchdown_and_refuses_disarm_in_flight():
-    v, t = airborne(2.0)
-    assert v.disarm(t) == Result.DENIED and v.armed
-    assert v.set_mode("land", t) == Result.ACCEPTED
-    t = run(v, t, 1.0)
-    assert v.landed_state == LandedState.LANDING and -0.75 < v.vel[2] < -0.6
-    t = run(v, t, 3.0)
-    assert not v.armed and v.pos[2] == 0.0 and v.landed_state == LandedState.ON_GROUND and v.mode == "hold"
-    assert v.arm(t) == Result.ACCEPTED  # ready to fly again
+    rig = airborne(2.0)
+    v = rig.v
+    assert v.disarm(rig.t) == Result.DENIED and v.armed
+    assert v.set_mode("land", rig.t) == Result.ACCEPTED
+    rig.run(1.5)
+    assert v.landed_state == LandedState.LANDING and -0.8 < v.vel[2] < -0.6  # MPC_LAND_SPEED
+    rig.run(3.0)
+    assert not v.armed and abs(v.pos[2]) < 0.02 and v.landed_state == LandedState.ON_GROUND and v.mode == "hold"
+    assert v.arm(rig.t) == Result.ACCEPTED  # ready to fly again
 
 
 def test_no_arming_in_a_landing_mode():
@@ -109,20 +106,39 @@ def test_no_arming_in_a_landing_mode():
 
 
 def test_rtl_returns_to_home_and_lands():
-    v, t = airborne(3.0)
-    t = run(v, t, 1.2, (0.0, 0.0, 0.0))
-    assert v.set_mode("offboard", t) == Result.ACCEPTED
-    t = run(v, t, 4.0, (1.5, 1.5, 0.0))
+    rig = airborne(3.0)
+    v = rig.v
+    rig.offboard()
+    rig.run(4.0, (1.5, 1.5, 0.0))
     assert np.linalg.norm(v.pos[:2] - v.home[:2]) > 5.0
-    assert v.set_mode("rtl", t) == Result.ACCEPTED
-    t = run(v, t, 30.0)
-    assert not v.armed and np.linalg.norm(v.pos[:2] - v.home[:2]) < 0.35 and v.pos[2] == 0.0
+    assert v.set_mode("rtl", rig.t) == Result.ACCEPTED
+    rig.run(30.0)
+    assert not v.armed and np.linalg.norm(v.pos[:2] - v.home[:2]) < 0.35 and abs(v.pos[2]) < 0.02
 
 
 def test_local_ned_is_relative_to_start():
-    v, _ = airborne(4.0)
-    p, _vel = v.local_ned()
-    assert np.allclose(p, (0.0, 0.0, -4.0), atol=0.1)
+    rig = airborne(4.0)
+    p, _vel = rig.v.local_ned()
+    assert np.allclose(p, (0.0, 0.0, -4.0), atol=0.15)
+
+
+def test_gps_loss_in_flight_lands():
+    rig = airborne(3.0)
+    rig.offboard()
+    assert rig.v.inject_failure("gps", off=True) == Result.ACCEPTED
+    rig.run(0.1)
+    assert rig.v.mode == "land"
+    rig.run(8.0)
+    assert not rig.v.armed and rig.v.on_ground
+
+
+def test_critical_battery_lands():
+    rig = airborne(3.0)
+    rig.v.battery.remaining = 0.0705  # a few seconds of hover above BAT_CRIT_THR (7 %)
+    rig.run(10.0)
+    assert any(e.startswith("battery critical") for e in rig.events)
+    assert not rig.v.armed and rig.v.on_ground
+    assert rig.v.arm(rig.t) == Result.DENIED  # preflight check: battery critical
 
 
 @pytest.mark.parametrize(

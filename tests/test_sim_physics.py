@@ -1,0 +1,122 @@
+"""The simulated multirotor flies like one under PX4: JSBSim rigid body, motors, wind, contacts."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from companion.scenario import SCENARIO_DIR, load_scenario
+from companion.settings import parse_model
+from sim_bridge.fleet import Wind
+from sim_bridge.simulator import TICK_S, Simulator
+from sim_bridge.vehicle import Result
+from tests.flight_rig import Rig
+
+
+def test_velocity_step_response_rises_fast_without_much_overshoot():
+    rig = Rig()
+    rig.airborne(3.0)
+    rig.offboard()
+    trace: list[tuple[float, float]] = []
+    start = rig.t
+    rig.run(5.0, (0.0, 1.0, 0.0), each=lambda t: trace.append((t - start, rig.v.vel[1])))
+    t, north = np.array(trace).T
+    assert t[np.argmax(north >= 0.9)] <= 1.5  # 90 % of 1 m/s within 1.5 s
+    assert north.max() < 1.2  # overshoot under 20 %
+    assert north[0] < 0.2  # and it does not teleport: the first tick is still slow
+
+
+def test_hover_holds_altitude_and_tilt_follows_acceleration():
+    rig = Rig()
+    rig.airborne(5.0)
+    z: list[float] = []
+    rig.run(20.0, each=lambda _t: z.append(rig.v.pos[2]))
+    assert max(abs(np.array(z) - 5.0)) < 0.2
+    rig.offboard()
+    pitch: list[float] = []
+    rig.run(0.6, (0.0, 2.0, 0.0), each=lambda _t: pitch.append(rig.v.attitude()[1]))
+    assert min(pitch) < -math.radians(5)  # nose down to accelerate north (the vehicle faces north)
+
+
+def test_one_motor_off_loses_control_and_falls():
+    rig = Rig()
+    rig.airborne(5.0)
+    rig.v.params.failure_injection = 1
+    assert rig.v.inject_failure("motor", off=True, instance=1) == Result.ACCEPTED
+    tilt: list[float] = []
+    rig.run(4.0, each=lambda _t: tilt.append(max(abs(a) for a in rig.v.attitude()[:2])))
+    assert max(tilt) > math.radians(60)  # a quad cannot hold attitude on three rotors
+    assert rig.v.pos[2] < 1.0  # it came down
+
+
+def test_steady_wind_pushes_but_hold_keeps_position():
+    rig = Rig(wind=Wind.from_heading(3.0, 270.0))  # 3 m/s from the west
+    rig.airborne(5.0)
+    anchor = rig.v.pos.copy()
+    off: list[float] = []
+    roll: list[float] = []
+    rig.run(20.0, each=lambda _t: (off.append(np.linalg.norm(rig.v.pos - anchor)), roll.append(rig.v.attitude()[0])))
+    assert max(off) < 0.5
+    assert np.mean(roll[-50:]) < -math.radians(1)  # leaning west, into the wind (facing north: roll left)
+
+
+def test_turbulence_shakes_the_vehicle():
+    calm, gusty = Rig(), Rig(wind=Wind.from_heading(5.0, 0.0, "moderate"))
+    spread = []
+    for rig in (calm, gusty):
+        rig.airborne(5.0)
+        speed: list[float] = []
+        rig.run(10.0, each=lambda _t, r=rig, out=speed: out.append(np.hypot(*r.v.vel[:2])))
+        spread.append(np.mean(speed))
+    assert spread[1] > 0.02 and spread[1] > 5 * spread[0]  # gusts keep moving it; calm air does not
+
+
+def _two_vehicle_sim(world: dict) -> Simulator:
+    data = load_scenario(SCENARIO_DIR / "open-field.toml").model_dump()
+    data["swarm"] = {"drones": 2, "start_positions": [[0.0, 0.0], [4.0, 0.0]]}
+    data.update(world)
+    return Simulator(parse_model(type(load_scenario(SCENARIO_DIR / "open-field.toml")), data, "test"), base_port=31900)
+
+
+def _fly(sim: Simulator, seconds: float, setpoints: dict[int, tuple[float, float, float]]) -> None:
+    for _ in range(round(seconds / TICK_S)):
+        now = sim.fleet.t + TICK_S
+        for i, sp in setpoints.items():
+            sim.vehicles[i].velocity_setpoint(now, np.array(sp))
+        sim.tick(now)
+
+
+def _take_off(sim: Simulator) -> None:
+    for v in sim.vehicles:
+        assert v.arm(sim.fleet.t) == Result.ACCEPTED and v.takeoff(sim.fleet.t, 3.0) == Result.ACCEPTED
+    _fly(sim, 9.0, {})
+    for v in sim.vehicles:
+        assert v.set_mode("offboard", sim.fleet.t) != Result.ACCEPTED  # no stream yet
+    _fly(sim, 1.2, dict.fromkeys(range(len(sim.vehicles)), (0.0, 0.0, 0.0)))
+    for v in sim.vehicles:
+        assert v.set_mode("offboard", sim.fleet.t) == Result.ACCEPTED
+
+
+def test_vehicles_that_touch_crash_and_fall():
+    sim = _two_vehicle_sim({})
+    events: list[str] = []
+    sim._log = events.append
+    _take_off(sim)
+    _fly(sim, 6.0, {0: (1.0, 0.0, 0.0), 1: (-1.0, 0.0, 0.0)})
+    assert [(c.kind, c.ids) for c in sim.contact_log] == [("vehicle", (0, 1))]
+    assert all(v.crashed and not v.armed for v in sim.vehicles)
+    assert any("crashed: collision with vehicle 2" in e for e in events)
+    _fly(sim, 3.0, {})
+    assert all(v.on_ground for v in sim.vehicles)
+    assert sim.vehicles[0].arm(sim.fleet.t) == Result.DENIED  # a crashed vehicle stays down
+
+
+def test_vehicle_that_touches_a_wall_crashes():
+    wall = [[1.5, -3.0], [2.0, -3.0], [2.0, 3.0], [1.5, 3.0]]
+    sim = _two_vehicle_sim({"obstacles": [{"polygon": wall}]})
+    sim.vehicles[1].home[:] = (4.0, 0.0, 0.0)
+    _take_off(sim)
+    _fly(sim, 3.0, {0: (1.0, 0.0, 0.0), 1: (0.0, 0.0, 0.0)})
+    assert [(c.kind, c.ids) for c in sim.contact_log] == [("obstacle", (0,))]
+    assert sim.vehicles[0].crashed and not sim.vehicles[1].crashed
