@@ -8,7 +8,14 @@ System id i + 1, component 1 (MAV_COMP_ID_AUTOPILOT1).
 Encoding and parsing use pymavlink's generated MAVLink 2 class (the one
 `mavutil.mavlink` is under MAVLINK20); it is imported directly so the wire version does
 not depend on an environment variable. Each datagram is parsed on its own: malformed
-bytes, truncated packets and messages for other systems are counted and dropped.
+bytes, truncated packets and messages for other systems are counted and dropped, and a
+message whose fields are unusable is counted, never raised.
+
+Served: COMMAND_LONG / COMMAND_INT (one decoding path) with COMMAND_ACK, offboard
+setpoints (`setpoint_decode`), the parameter and mission protocols (`param_protocol`,
+`mission_protocol`), TIMESYNC, the telemetry streams (`telemetry`) with
+SET_MESSAGE_INTERVAL / REQUEST_MESSAGE, and every vehicle event as STATUSTEXT.
+`cut_link` models a radio outage: nothing in or out for a while.
 """
 
 from __future__ import annotations
@@ -18,22 +25,36 @@ import math
 import socket
 from collections import Counter
 from collections.abc import Callable
+from typing import NamedTuple
 
-import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.errors import UserError
-from companion.frames import GeoOrigin, ned_to_enu
+from companion.frames import GeoOrigin
 from companion.link import px4
+from sim_bridge import mission_protocol, param_protocol, setpoint_decode
 from sim_bridge.lidar import Lidar
-from sim_bridge.telemetry import Telemetry
+from sim_bridge.telemetry import Telemetry, preflight_failure
 from sim_bridge.vehicle import Result, Vehicle
 
 MAV = mavlink
 HOST = "127.0.0.1"
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force (arm/disarm in any state)
-MASK_VEL_YAW = 0x09C7  # velocity + yaw (MAVSDK's offboard velocity NED)
-MASK_VEL_YAW_RATE = 0x05C7  # velocity + yaw rate
+STATUSTEXT_LEN = 50  # characters per STATUSTEXT; longer texts go out in chunks
+# MAV_CMD_INJECT_FAILURE param1 -> the vehicle's failure unit
+FAILURE_UNITS = {
+    MAV.FAILURE_UNIT_SENSOR_GPS: "gps",
+    MAV.FAILURE_UNIT_SENSOR_DISTANCE_SENSOR: "lidar",
+    MAV.FAILURE_UNIT_SYSTEM_MOTOR: "motor",
+}
+# Vehicle event texts -> STATUSTEXT severity (first match; otherwise INFO)
+_SEVERITY = (
+    ("crashed", MAV.MAV_SEVERITY_CRITICAL),
+    ("critical", MAV.MAV_SEVERITY_CRITICAL),
+    ("lost", MAV.MAV_SEVERITY_WARNING),
+    ("battery", MAV.MAV_SEVERITY_WARNING),
+    ("failure injected", MAV.MAV_SEVERITY_WARNING),
+)
 
 # Default stream intervals (s), as PX4's onboard MAVLink instance sends them here.
 DEFAULT_INTERVALS = {
@@ -43,7 +64,30 @@ DEFAULT_INTERVALS = {
     MAV.MAVLINK_MSG_ID_ATTITUDE: 0.05,
     MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.2,
     MAV.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: 0.1,
+    MAV.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    MAV.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    MAV.MAVLINK_MSG_ID_GPS_RAW_INT: 0.2,
 }
+
+
+class Command(NamedTuple):
+    """A COMMAND_LONG or COMMAND_INT, reduced to what the vehicle acts on."""
+
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+
+    @staticmethod
+    def of(msg: mavlink.MAVLink_message) -> Command:
+        if msg.get_type() == "COMMAND_INT":  # x, y: lat/lon degE7 (unused by the commands served), z: altitude
+            rest = (float(msg.x), float(msg.y), float(msg.z))
+        else:
+            rest = (msg.param5, msg.param6, msg.param7)
+        return Command(msg.command, (msg.param1, msg.param2, msg.param3, msg.param4, *rest))
+
+
+def severity_of(text: str) -> int:
+    """The STATUSTEXT severity of a vehicle event: crashes critical, failsafes warnings."""
+    return next((sev for word, sev in _SEVERITY if word in text), MAV.MAV_SEVERITY_INFO)
 
 
 class _Sender:
@@ -57,7 +101,11 @@ class _Sender:
 
 
 class VehicleEndpoint:
-    """The MAVLink side of one vehicle; the simulator loop calls `receive` and `send_due`."""
+    """The MAVLink side of one vehicle; the simulator loop calls `receive` and `send_due`.
+
+    `on_event` is the simulator's log; the vehicle's own events come in through
+    `vehicle_event`, which logs them and sends them as STATUSTEXT.
+    """
 
     def __init__(
         self,
@@ -74,6 +122,7 @@ class VehicleEndpoint:
         self.remote = (HOST, base_port + index)
         self.vehicle = vehicle
         self.geo = geo
+        self.boot = boot_time
         self.on_event = on_event
         self.sock: socket.socket | None = None
         self.peer: tuple[str, int] | None = None
@@ -81,9 +130,14 @@ class VehicleEndpoint:
         self.tx = mavlink.MAVLink(_Sender(self), srcSystem=self.sysid, srcComponent=MAV.MAV_COMP_ID_AUTOPILOT1)
         self.rx = self._parser()
         self.telemetry = Telemetry(self.tx, vehicle, geo, lidar, boot_time)
+        self.param_server = param_protocol.ParamServer(self.tx, vehicle.params, self.stats, self.say)
+        self.mission_server = mission_protocol.MissionServer(self.tx, self.stats, self.say)
         stagger = (index % 2) * 0.025  # spread vehicles' 20 Hz bursts over the two 40 Hz ticks
         self._streams = {mid: [dt, boot_time + stagger] for mid, dt in DEFAULT_INTERVALS.items()}
         self._reported = (vehicle.custom_mode, vehicle.armed)  # what the last HEARTBEAT said
+        self._cuts: list[tuple[float, float]] = []  # link outages, [start, end)
+        self._link_down = False
+        self._text_id = 0  # STATUSTEXT chunk sequence id
 
     def _parser(self) -> mavlink.MAVLink:
         p = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=MAV.MAV_COMP_ID_AUTOPILOT1)
@@ -113,8 +167,19 @@ class VehicleEndpoint:
             self.sock.close()
             self.sock = None
 
+    def cut_link(self, start: float, duration: float) -> None:
+        """Drop everything in and out during [start, start + duration) (a radio outage; counted)."""
+        self._cuts.append((start, start + duration))
+
+    def _update_link(self, now: float) -> None:
+        self._cuts = [c for c in self._cuts if now < c[1]]
+        self._link_down = any(a <= now for a, _b in self._cuts)
+
     def sendto(self, buf: bytes) -> None:
         if self.sock is None:
+            return
+        if self._link_down:
+            self.stats["cut_tx"] += 1
             return
         for addr in (self.remote, self.peer) if self.peer not in (None, self.remote) else (self.remote,):
             try:
@@ -126,6 +191,7 @@ class VehicleEndpoint:
 
     def receive(self, now: float, budget: int = 256) -> None:
         """Drain up to `budget` datagrams from the socket."""
+        self._update_link(now)
         for _ in range(budget):
             try:
                 data, addr = self.sock.recvfrom(65535)  # type: ignore[union-attr]
@@ -133,6 +199,9 @@ class VehicleEndpoint:
                 return
             except OSError:  # e.g. ICMP port unreachable from an earlier send
                 self.stats["recv_errors"] += 1
+                continue
+            if self._link_down:
+                self.stats["cut_rx"] += 1
                 continue
             self.handle_datagram(data, addr, now)
 
@@ -153,6 +222,9 @@ class VehicleEndpoint:
             if kind == "BAD_DATA":
                 self.stats["malformed"] += 1
                 continue
+            if isinstance(msg, mavlink.MAVLink_unknown):  # an id outside common.xml (its CRC cannot be checked)
+                self.stats["unknown_id"] += 1
+                continue
             good = True
             self.stats["received"] += 1
             try:
@@ -163,83 +235,134 @@ class VehicleEndpoint:
         if good:
             self.peer = addr
 
+    def _addressed(self, msg: mavlink.MAVLink_message, broadcast: bool) -> bool:
+        """Meant for this autopilot (system id, or 0 where the protocol allows broadcast); counted if not."""
+        system_ok = msg.target_system == self.sysid or (broadcast and msg.target_system == 0)
+        if system_ok and msg.target_component in (0, MAV.MAV_COMP_ID_AUTOPILOT1):
+            return True
+        self.stats["other_system"] += 1
+        return False
+
     def _dispatch(self, kind: str, msg: mavlink.MAVLink_message, now: float) -> None:
-        if kind == "COMMAND_LONG":
-            if msg.target_system not in (0, self.sysid) or msg.target_component not in (0, MAV.MAV_COMP_ID_AUTOPILOT1):
-                self.stats["other_system"] += 1
-                return
-            result = self._command(msg, now)
-            ack = self.tx.command_ack_encode(
-                msg.command, int(result), target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent()
-            )
-            self.tx.send(ack)
-            self._after_ack(msg, result, now)
-        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
-            if msg.target_system != self.sysid:
-                self.stats["other_system"] += 1
-                return
-            self._setpoint(msg, now)
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if self._addressed(msg, broadcast=True):
+                self._command(Command.of(msg), msg, now)
+        elif kind in ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"):
+            if self._addressed(msg, broadcast=False):
+                self._setpoint(msg, now)
+        elif kind in param_protocol.KINDS:
+            if self._addressed(msg, broadcast=False):
+                self.param_server.handle(kind, msg)
+        elif kind in mission_protocol.KINDS:
+            if self._addressed(msg, broadcast=False):
+                self.mission_server.handle(kind, msg)
+        elif kind == "TIMESYNC":
+            self._timesync(msg, now)
         else:
             self.stats["unhandled"] += 1  # heartbeats, telemetry of other systems, unknown ids
 
     def _setpoint(self, msg: mavlink.MAVLink_message, now: float) -> None:
-        vel = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
-        if msg.coordinate_frame != MAV.MAV_FRAME_LOCAL_NED or msg.type_mask not in (MASK_VEL_YAW, MASK_VEL_YAW_RATE):
-            self.stats["setpoint_ignored"] += 1
+        d = setpoint_decode.decode(msg, self.vehicle, self.geo)
+        if d.target is None:
+            self.stats[f"setpoint_ignored_{d.dropped}"] += 1
             return
-        yaw = float(msg.yaw) if msg.type_mask == MASK_VEL_YAW else None
-        rate = float(msg.yaw_rate) if msg.type_mask == MASK_VEL_YAW_RATE else None
-        angle = yaw if yaw is not None else rate
-        if not np.all(np.isfinite(vel)) or angle is None or not math.isfinite(angle):
-            self.stats["setpoint_ignored"] += 1
-            return
+        if d.clamped:
+            self.stats["setpoint_clamped"] += 1
         self.stats["setpoints"] += 1
-        self.vehicle.velocity_setpoint(now, ned_to_enu(vel), yaw=yaw, yaw_rate=rate)
+        self.vehicle.offboard_setpoint(now, d.target)
 
-    def _command(self, msg: mavlink.MAVLink_message, now: float) -> Result:
-        v, cmd = self.vehicle, msg.command
-        if cmd == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = msg.param2 == FORCE_MAGIC
-            if msg.param1 == 1.0:
-                return v.arm(now, force)
-            if msg.param1 == 0.0:
+    def _timesync(self, msg: mavlink.MAVLink_message, now: float) -> None:
+        """Answer a request (tc1 == 0) with our clock in ns, echoing ts1; replies to others are not ours."""
+        if msg.tc1 != 0:
+            self.stats["timesync_ignored"] += 1
+            return
+        self.stats["timesync"] += 1
+        self.tx.send(self.tx.timesync_encode(int((now - self.boot) * 1e9), msg.ts1))
+
+    # ---- commands --------------------------------------------------------------------------
+    def _command(self, cmd: Command, msg: mavlink.MAVLink_message, now: float) -> None:
+        if any(math.isinf(p) for p in cmd.params):  # NaN may mean "default"; infinity never means anything
+            self.stats["command_bad_params"] += 1
+            result = Result.DENIED
+        else:
+            result = self._execute(cmd, now)
+        self.stats["commands"] += 1
+        ack = self.tx.command_ack_encode(
+            cmd.command, int(result), target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent()
+        )
+        self.tx.send(ack)
+        self._after_ack(cmd, result, now)
+
+    def _execute(self, cmd: Command, now: float) -> Result:
+        v, p = self.vehicle, cmd.params
+        if cmd.command == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = p[1] == FORCE_MAGIC
+            if p[0] == 1.0:
+                return self._arm(now, force)
+            if p[0] == 0.0:
                 return v.disarm(now, force)
             return Result.DENIED
-        if cmd == MAV.MAV_CMD_NAV_TAKEOFF:  # param7: target altitude AMSL (NaN: default height)
-            target = msg.param7 - self.geo.alt_m if math.isfinite(msg.param7) else None
-            return v.takeoff(now, target)
-        if cmd == MAV.MAV_CMD_NAV_LAND:
+        if cmd.command == MAV.MAV_CMD_NAV_TAKEOFF:  # param7: target altitude AMSL (NaN: default height)
+            return v.takeoff(now, p[6] - self.geo.alt_m if math.isfinite(p[6]) else None)
+        if cmd.command == MAV.MAV_CMD_NAV_LAND:
             return v.set_mode("land", now)
-        if cmd == MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+        if cmd.command == MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return v.set_mode("rtl", now)
-        if cmd == MAV.MAV_CMD_DO_SET_MODE:
-            return self._set_mode(msg, now)
-        if cmd == MAV.MAV_CMD_SET_MESSAGE_INTERVAL:
-            return self._set_interval(msg.param1, msg.param2)
-        if cmd == MAV.MAV_CMD_REQUEST_MESSAGE:
-            return Result.ACCEPTED if _msg_id(msg.param1) in self.telemetry.producers else Result.DENIED
-        if cmd in (MAV.MAV_CMD_GET_HOME_POSITION, MAV.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+        if cmd.command == MAV.MAV_CMD_DO_SET_MODE:
+            return self._set_mode(p, now)
+        if cmd.command == MAV.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return self._set_interval(p[0], p[1])
+        if cmd.command == MAV.MAV_CMD_REQUEST_MESSAGE:
+            mid = _msg_id(p[0])
+            return Result.ACCEPTED if mid is not None and self.telemetry.available(mid) else Result.DENIED
+        if cmd.command in (MAV.MAV_CMD_GET_HOME_POSITION, MAV.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             return Result.ACCEPTED
+        if cmd.command == MAV.MAV_CMD_INJECT_FAILURE:
+            return self._inject_failure(p)
         return Result.UNSUPPORTED
 
-    def _after_ack(self, msg: mavlink.MAVLink_message, result: Result, now: float) -> None:
+    def _arm(self, now: float, force: bool) -> Result:
+        """Arm; a denial is explained in a STATUSTEXT, as PX4 does ("Arming denied: ...")."""
+        result = self.vehicle.arm(now, force)
+        if result != Result.ACCEPTED:
+            v = self.vehicle
+            why = preflight_failure(v)
+            if why is None:
+                stream = v.mode == "offboard" and not v.stream_ok(now)
+                why = "offboard setpoints not streaming" if stream else f"cannot arm in mode {v.mode}"
+            self.say(f"Arming denied: {why}", MAV.MAV_SEVERITY_CRITICAL)
+        return result
+
+    def _inject_failure(self, p: tuple[float, ...]) -> Result:
+        """MAV_CMD_INJECT_FAILURE as PX4: DENIED unless SYS_FAILURE_EN is 1; only OK/OFF of GPS, lidar, motors."""
+        if self.vehicle.params.failure_injection != 1:
+            return Result.DENIED
+        if not all(math.isfinite(x) for x in p[:3]):
+            return Result.DENIED
+        unit = FAILURE_UNITS.get(int(p[0]))
+        kind = int(p[1])
+        if unit is None or kind not in (MAV.FAILURE_TYPE_OK, MAV.FAILURE_TYPE_OFF):
+            return Result.UNSUPPORTED
+        return self.vehicle.inject_failure(unit, kind == MAV.FAILURE_TYPE_OFF, int(p[2]))
+
+    def _after_ack(self, cmd: Command, result: Result, now: float) -> None:
         """Requested messages follow their ACK, as PX4 sends them."""
         if result != Result.ACCEPTED:
             return
         wanted = {
-            MAV.MAV_CMD_REQUEST_MESSAGE: _msg_id(msg.param1) if msg.command == MAV.MAV_CMD_REQUEST_MESSAGE else None,
+            MAV.MAV_CMD_REQUEST_MESSAGE: _msg_id(cmd.params[0]),
             MAV.MAV_CMD_GET_HOME_POSITION: MAV.MAVLINK_MSG_ID_HOME_POSITION,
             MAV.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-        }.get(msg.command)
+        }.get(cmd.command)
         if wanted is not None:
             self.tx.send(self.telemetry.producers[wanted](now))
 
-    def _set_mode(self, msg: mavlink.MAVLink_message, now: float) -> Result:
-        if not (math.isfinite(msg.param1) and math.isfinite(msg.param2) and math.isfinite(msg.param3)):
+    def _set_mode(self, p: tuple[float, ...], now: float) -> Result:
+        if not all(math.isfinite(x) for x in p[:3]):
             return Result.DENIED
-        if not int(msg.param1) & MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        if not int(p[0]) & MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return Result.UNSUPPORTED  # only PX4 custom modes are modelled
-        name = px4.mode_name(px4.encode_custom_mode(int(msg.param2) & 0xFF, int(msg.param3) & 0xFF))
+        name = px4.mode_name(px4.encode_custom_mode(int(p[1]) & 0xFF, int(p[2]) & 0xFF))
         if name.startswith("unknown"):
             return Result.DENIED
         return self.vehicle.set_mode(name, now)
@@ -261,8 +384,10 @@ class VehicleEndpoint:
         """Send every stream whose time has come (one message per stream per call).
 
         A mode or arming change also sends a HEARTBEAT at once (on top of the 1 Hz ones), so a
-        client sees a failsafe within a tick rather than up to a second later.
+        client sees a failsafe within a tick rather than up to a second later. Streams of a
+        failed sensor keep their schedule but send nothing.
         """
+        self._update_link(now)
         state = (self.vehicle.custom_mode, self.vehicle.armed)
         if state != self._reported and MAV.MAVLINK_MSG_ID_HEARTBEAT in self._streams:
             self.tx.send(self.telemetry.heartbeat(now))
@@ -270,10 +395,29 @@ class VehicleEndpoint:
         for mid, slot in self._streams.items():
             dt, due = slot
             if now >= due:
-                self.tx.send(self.telemetry.producers[mid](now))
+                if self.telemetry.available(mid):
+                    self.tx.send(self.telemetry.producers[mid](now))
                 if mid == MAV.MAVLINK_MSG_ID_HEARTBEAT:
                     self._reported = (self.vehicle.custom_mode, self.vehicle.armed)
                 slot[1] = due + dt if due + dt > now else now + dt  # no catch-up burst after a stall
+
+    def vehicle_event(self, text: str) -> None:
+        """The vehicle's `on_event`: to the simulator log and to the client as STATUSTEXT."""
+        self.say(text, severity_of(text))
+
+    def say(self, text: str, severity: int) -> None:
+        """Log `text` and send it as STATUSTEXT (in 50-character chunks sharing an id if longer)."""
+        self._event(text)
+        raw = text.encode("utf-8", errors="replace")
+        stop = len(raw) + 1 if len(raw) > STATUSTEXT_LEN else 1  # a full last chunk is followed by an empty one
+        chunks = [raw[i : i + STATUSTEXT_LEN] for i in range(0, stop, STATUSTEXT_LEN)]
+        text_id = 0
+        if len(chunks) > 1:
+            self._text_id = self._text_id % 0xFFFF + 1
+            text_id = self._text_id
+        for seq, chunk in enumerate(chunks):
+            self.tx.send(self.tx.statustext_encode(severity, chunk, id=text_id, chunk_seq=seq))
+        self.stats["statustext"] += 1
 
     def _event(self, text: str) -> None:
         if self.on_event is not None:

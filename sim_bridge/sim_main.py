@@ -8,6 +8,7 @@ Bad input is one line on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 
@@ -41,7 +42,30 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument(
         "--duration", type=float, default=None, help="stop after this many seconds (default: run until SIGINT/SIGTERM)"
     )
+    p.add_argument(
+        "--cut-link",
+        action="append",
+        default=[],
+        metavar="I:START:DURATION",
+        help="cut vehicle I's MAVLink link (0-based index) START s after start for DURATION s; repeatable",
+    )
     return p.parse_args(argv)
+
+
+def _cut_links(specs: list[str], n: int) -> list[tuple[int, float, float]]:
+    """Parse --cut-link values; a bad one is a UserError naming it and the expected form."""
+    cuts = []
+    for spec in specs:
+        fix = f"expected I:START:DURATION with 0 <= I < {n}, START >= 0 and DURATION > 0 seconds, e.g. 0:10:3"
+        parts = spec.split(":")
+        try:
+            index, start, duration = int(parts[0]), float(parts[1]), float(parts[2])
+        except (ValueError, IndexError):
+            raise UserError(f"--cut-link {spec}: {fix}") from None
+        if len(parts) != 3 or not (0 <= index < n and 0 <= start < math.inf and 0 < duration < math.inf):
+            raise UserError(f"--cut-link {spec}: {fix}")
+        cuts.append((index, start, duration))
+    return cuts
 
 
 def _main(argv: list[str] | None = None) -> int:
@@ -58,6 +82,7 @@ def _main(argv: list[str] | None = None) -> int:
         )
     if a.duration is not None and not a.duration > 0:
         raise UserError(f"--duration {a.duration}: must be a positive number of seconds")
+    cuts = _cut_links(a.cut_link, n)
     if n != scenario.swarm.drones:
         try:
             scenario = scenario.with_drones(n)
@@ -70,6 +95,8 @@ def _main(argv: list[str] | None = None) -> int:
         truth_log=a.truth_log,
         log=lambda text: print(f"swarm-sim: {text}", file=sys.stderr, flush=True),
     )
+    for cut in cuts:
+        sim.cut_link(*cut)
     sim.open()
     try:
         for sig in (signal.SIGINT, signal.SIGTERM):

@@ -3,6 +3,12 @@
 Local messages are relative to the vehicle's own start point (its EKF origin), global
 ones go through the scenario's geodetic origin, so the companion can only place drones
 in the shared frame the way it must with a real PX4: from GLOBAL_POSITION_INT.
+
+Health is what MAVSDK reads (MAVSDK `telemetry_impl.cpp`, `process_sys_status`): GPS
+present and healthy in SYS_STATUS -> global and local position ok; PREARM_CHECK healthy
+-> armable; gyro/accel/mag healthy -> calibrated; a HOME_POSITION received -> home ok.
+A failed GPS clears its health bit, reports NO_FIX and stops GLOBAL_POSITION_INT; a failed
+lidar clears PROXIMITY and stops OBSTACLE_DISTANCE (`available`).
 """
 
 from __future__ import annotations
@@ -28,6 +34,37 @@ CAPABILITIES = (
 FLIGHT_SW_VERSION = (1 << 24) | (16 << 16) | (0 << 8) | 255  # "v1.16.0 release"
 
 
+_SENSORS = (
+    MAV.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | MAV.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | MAV.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | MAV.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | MAV.MAV_SYS_STATUS_SENSOR_GPS
+    | MAV.MAV_SYS_STATUS_SENSOR_PROXIMITY
+    | MAV.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | MAV.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | MAV.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | MAV.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | MAV.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | MAV.MAV_SYS_STATUS_SENSOR_BATTERY
+    | MAV.MAV_SYS_STATUS_AHRS
+    | MAV.MAV_SYS_STATUS_PREARM_CHECK
+)
+SATELLITES = 10
+_UNUSED_CELL = 0xFFFF
+
+
+def preflight_failure(v: Vehicle) -> str | None:
+    """Why the vehicle's preflight checks fail (SYS_STATUS PREARM_CHECK unhealthy), None when they pass."""
+    if v.crashed:
+        return "vehicle crashed"
+    if not v.position_fix:
+        return "no GPS fix"
+    if v.battery.remaining < v.params.battery_critical:
+        return f"battery critical ({v.battery.remaining * 100:.0f} %)"
+    return None
+
+
 def _i16(x: float) -> int:
     return max(-_INT16, min(_INT16, int(round(x))))
 
@@ -46,7 +83,18 @@ class Telemetry:
             MAV.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: self.obstacle_distance,
             MAV.MAVLINK_MSG_ID_HOME_POSITION: self.home_position,
             MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version,
+            MAV.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
+            MAV.MAVLINK_MSG_ID_BATTERY_STATUS: self.battery_status,
+            MAV.MAVLINK_MSG_ID_GPS_RAW_INT: self.gps_raw_int,
         }
+
+    def available(self, mid: int) -> bool:
+        """Whether the vehicle can produce message `mid` now (a failed sensor's messages stop)."""
+        if mid == MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            return self.v.position_fix
+        if mid == MAV.MAVLINK_MSG_ID_OBSTACLE_DISTANCE:
+            return "lidar" not in self.v.failures
+        return mid in self.producers
 
     def _ms(self, now: float) -> int:
         return int((now - self.boot) * 1000.0) & 0xFFFFFFFF
@@ -81,7 +129,8 @@ class Telemetry:
 
     def attitude(self, now: float) -> mavlink.MAVLink_message:
         roll, pitch, yaw = self.v.attitude()
-        return self.mav.attitude_encode(self._ms(now), roll, pitch, yaw, 0.0, 0.0, self.v.yaw_rate)
+        p, q, r = (float(x) for x in self.v.body.rates)
+        return self.mav.attitude_encode(self._ms(now), roll, pitch, yaw, p, q, r)
 
     def extended_sys_state(self, now: float) -> mavlink.MAVLink_message:
         return self.mav.extended_sys_state_encode(MAV.MAV_VTOL_STATE_MC, int(self.v.landed_state))
@@ -122,4 +171,80 @@ class Telemetry:
         uid = 0x5357_4152_4D00 + self.mav.srcSystem  # stable per vehicle: "SWARM" + system id
         return self.mav.autopilot_version_encode(
             CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid
+        )
+
+    def sys_status(self, now: float) -> mavlink.MAVLink_message:
+        v, bat = self.v, self.v.battery
+        health = _SENSORS
+        if not v.position_fix:
+            health &= ~MAV.MAV_SYS_STATUS_SENSOR_GPS
+        if "lidar" in v.failures:
+            health &= ~MAV.MAV_SYS_STATUS_SENSOR_PROXIMITY
+        if v.motors_failed():
+            health &= ~MAV.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        if preflight_failure(v) is not None:
+            health &= ~MAV.MAV_SYS_STATUS_PREARM_CHECK
+        return self.mav.sys_status_encode(
+            _SENSORS,
+            _SENSORS,
+            health,
+            0,
+            int(round(bat.voltage_v * 1000.0)),
+            int(round(bat.current_a * 100.0)),
+            int(round(bat.remaining * 100.0)),
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+
+    def battery_status(self, now: float) -> mavlink.MAVLink_message:
+        v, bat = self.v, self.v.battery
+        cell_mv = int(round(bat.voltage_v / bat.cells * 1000.0))
+        cells = [cell_mv] * min(bat.cells, 10) + [_UNUSED_CELL] * (10 - min(bat.cells, 10))
+        left_mah = bat.remaining * bat.capacity_mah
+        state = (
+            MAV.MAV_BATTERY_CHARGE_STATE_CRITICAL
+            if bat.remaining < v.params.battery_critical
+            else MAV.MAV_BATTERY_CHARGE_STATE_LOW
+            if bat.remaining < v.params.battery_low
+            else MAV.MAV_BATTERY_CHARGE_STATE_OK
+        )
+        return self.mav.battery_status_encode(
+            0,
+            MAV.MAV_BATTERY_FUNCTION_ALL,
+            MAV.MAV_BATTERY_TYPE_LIPO,
+            _INT16,  # temperature unknown
+            cells,
+            int(round(bat.current_a * 100.0)),
+            int(round(bat.capacity_mah - left_mah)),
+            -1,  # energy consumed unknown
+            int(round(bat.remaining * 100.0)),
+            time_remaining=int(left_mah * 3.6 / bat.current_a) if bat.current_a > 0 else 0,
+            charge_state=state,
+        )
+
+    def gps_raw_int(self, now: float) -> mavlink.MAVLink_message:
+        v = self.v
+        usec = int((now - self.boot) * 1e6)
+        if not v.position_fix:
+            return self.mav.gps_raw_int_encode(
+                usec, MAV.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 0xFFFF, 0xFFFF, 0xFFFF, 0xFFFF, 0
+            )
+        lat, lon, alt = self.geo.to_geodetic(v.pos)
+        vn, ve = float(v.vel[1]), float(v.vel[0])
+        cog = int(round(math.degrees(math.atan2(ve, vn)) * 100.0)) % 36000
+        return self.mav.gps_raw_int_encode(
+            usec,
+            MAV.GPS_FIX_TYPE_3D_FIX,
+            int(round(lat * 1e7)),
+            int(round(lon * 1e7)),
+            int(round(alt * 1000.0)),
+            80,  # HDOP 0.8
+            120,  # VDOP 1.2
+            int(round(math.hypot(vn, ve) * 100.0)),
+            cog,
+            SATELLITES,
         )

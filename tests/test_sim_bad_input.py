@@ -75,8 +75,12 @@ def test_port_in_use():
         (("--vehicles", "two"), "--vehicles"),
         (("--base-port", "80"), "--base-port"),
         (("--bogus",), "--bogus"),
+        (("--vehicles", "2", "--cut-link", "2:1:3"), "--cut-link 2:1:3"),
+        (("--cut-link", "0:5"), "I:START:DURATION"),
+        (("--cut-link", "0:-1:3"), "START >= 0"),
+        (("--cut-link", "0:1:0", "--cut-link", "0:1:1"), "DURATION > 0"),
     ],
-    ids=["zero-vehicles", "not-a-number", "low-port", "unknown-flag"],
+    ids=["zero-vehicles", "not-a-number", "low-port", "unknown-flag", "cut-index", "cut-form", "cut-start", "cut-zero"],
 )
 def test_bad_flags(args, needle):
     _one_line_error(_run(*args, "--duration", "1"), needle)
