@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -25,6 +26,7 @@ class GeoOrigin:
     lon_deg: float
     alt_m: float  # metres above mean sea level
 
+    @cached_property
     def _radii(self) -> tuple[float, float]:
         s = math.sin(math.radians(self.lat_deg))
         w = math.sqrt(1.0 - _WGS84_E2 * s * s)
@@ -33,7 +35,7 @@ class GeoOrigin:
         return r_north, r_east
 
     def to_enu(self, lat_deg: float, lon_deg: float, alt_m: float) -> np.ndarray:
-        r_north, r_east = self._radii()
+        r_north, r_east = self._radii
         return np.array(
             [
                 math.radians(lon_deg - self.lon_deg) * r_east,
@@ -43,7 +45,7 @@ class GeoOrigin:
         )
 
     def to_geodetic(self, enu: np.ndarray) -> tuple[float, float, float]:
-        r_north, r_east = self._radii()
+        r_north, r_east = self._radii
         return (
             self.lat_deg + math.degrees(float(enu[1]) / r_north),
             self.lon_deg + math.degrees(float(enu[0]) / r_east),

@@ -1,5 +1,7 @@
 """`swarm-sim`: N simulated PX4 vehicles on the PX4 SITL ports, until SIGINT/SIGTERM or --duration.
 
+`swarm-sim bench [--vehicles N]` times the simulation loop instead (`sim_bridge.bench`).
+
 Prints one line `swarm-sim ready: N vehicles, ports A-B -> C-D` on stdout once every
 socket is bound, so a launcher can wait for it; events and the exit summary go to stderr.
 Bad input is one line on stderr and exit code 2.
@@ -111,6 +113,10 @@ def _main(argv: list[str] | None = None) -> int:
 
 
 def main() -> None:
+    if sys.argv[1:2] == ["bench"]:
+        from sim_bridge import bench
+
+        run_cli(lambda: bench.main(sys.argv[2:]))
     run_cli(_main)
 
 

@@ -111,17 +111,26 @@ class Simulator:
 
     def tick(self, now: float) -> None:
         """Fly up to `now` (monotonic clock), crash what touched, send what is due."""
-        self.fleet.run_until(now)
-        self._check_contacts(now)
-        for ep in self.endpoints:
-            ep.send_due(now)
+        self.step(now)
+        self.send_streams(now)
         if self.truth is not None:
             self.truth.maybe_record(time.time(), self.vehicles)
+
+    def step(self, now: float) -> None:
+        """The step loop: physics and flight control up to `now`, then contacts."""
+        self.fleet.run_until(now)
+        self._check_contacts(now)
+
+    def send_streams(self, now: float) -> None:
+        for ep in self.endpoints:
+            ep.send_due(now)
 
     def _check_contacts(self, now: float) -> None:
         for c in self.contacts.check(now, np.array([v.pos for v in self.vehicles])):
             self.contact_log.append(c)
-            self._log(f"t={now - self._boot:.2f} s contact: {c.kind}, vehicles {[i + 1 for i in c.ids]}, {c.distance:.2f} m")
+            self._log(
+                f"t={now - self._boot:.2f} s contact: {c.kind}, vehicles {[i + 1 for i in c.ids]}, {c.distance:.2f} m"
+            )
             for i in c.ids:
                 self.vehicles[i].crash(c.describe(i))
 

@@ -69,7 +69,7 @@ def test_turbulence_shakes_the_vehicle():
         speed: list[float] = []
         rig.run(10.0, each=lambda _t, r=rig, out=speed: out.append(np.hypot(*r.v.vel[:2])))
         spread.append(np.mean(speed))
-    assert spread[1] > 0.02 and spread[1] > 5 * spread[0]  # gusts keep moving it; calm air does not
+    assert spread[1] > 0.01 and spread[1] > 20 * spread[0], spread  # gusts keep moving it, calm air does not
 
 
 def _two_vehicle_sim(world: dict) -> Simulator:
