@@ -34,7 +34,7 @@ from companion.frames import GeoOrigin
 from companion.link import px4
 from sim_bridge import mission_protocol, param_protocol, setpoint_decode
 from sim_bridge.lidar import Lidar
-from sim_bridge.telemetry import Telemetry, preflight_failure
+from sim_bridge.telemetry import Telemetry
 from sim_bridge.vehicle import Result, Vehicle
 
 MAV = mavlink
@@ -323,14 +323,10 @@ class VehicleEndpoint:
 
     def _arm(self, now: float, force: bool) -> Result:
         """Arm; a denial is explained in a STATUSTEXT, as PX4 does ("Arming denied: ...")."""
+        why = self.vehicle.arming_blocker(now)
         result = self.vehicle.arm(now, force)
         if result != Result.ACCEPTED:
-            v = self.vehicle
-            why = preflight_failure(v)
-            if why is None:
-                stream = v.mode == "offboard" and not v.stream_ok(now)
-                why = "offboard setpoints not streaming" if stream else f"cannot arm in mode {v.mode}"
-            self.say(f"Arming denied: {why}", MAV.MAV_SEVERITY_CRITICAL)
+            self.say(f"Arming denied: {why or 'vehicle crashed'}", MAV.MAV_SEVERITY_CRITICAL)
         return result
 
     def _inject_failure(self, p: tuple[float, ...]) -> Result:

@@ -54,17 +54,6 @@ SATELLITES = 10
 _UNUSED_CELL = 0xFFFF
 
 
-def preflight_failure(v: Vehicle) -> str | None:
-    """Why the vehicle's preflight checks fail (SYS_STATUS PREARM_CHECK unhealthy), None when they pass."""
-    if v.crashed:
-        return "vehicle crashed"
-    if not v.position_fix:
-        return "no GPS fix"
-    if v.battery.remaining < v.params.battery_critical:
-        return f"battery critical ({v.battery.remaining * 100:.0f} %)"
-    return None
-
-
 def _i16(x: float) -> int:
     return max(-_INT16, min(_INT16, int(round(x))))
 
@@ -182,7 +171,7 @@ class Telemetry:
             health &= ~MAV.MAV_SYS_STATUS_SENSOR_PROXIMITY
         if v.motors_failed():
             health &= ~MAV.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-        if preflight_failure(v) is not None:
+        if v.preflight_failure() is not None:
             health &= ~MAV.MAV_SYS_STATUS_PREARM_CHECK
         return self.mav.sys_status_encode(
             _SENSORS,

@@ -173,18 +173,30 @@ class Vehicle:
         return now - self._sp_t <= OFFBOARD_GAP_S and now - self._stream_start >= OFFBOARD_ENGAGE_S
 
     # ---- commands ------------------------------------------------------------------
+    def preflight_failure(self) -> str | None:
+        """Why the preflight checks fail (SYS_STATUS PREARM_CHECK unhealthy), None when they pass."""
+        if self.crashed:
+            return "vehicle crashed"
+        if not self.position_fix:
+            return "no GPS fix"
+        if self.battery.remaining < self.params.battery_critical:
+            return f"battery critical ({self.battery.remaining * 100:.0f} %)"
+        return None
+
+    def arming_blocker(self, now: float) -> str | None:
+        """Why arming would be refused now (PX4 says it in "Arming denied: ..."), None when it would not."""
+        why = self.preflight_failure()
+        if why is None and self.mode not in _ARMABLE:
+            why = f"cannot arm in mode {self.mode}"
+        if why is None and self.mode == "offboard" and not self.stream_ok(now):
+            why = "offboard setpoints not streaming"
+        return why
+
     def arm(self, now: float, force: bool = False) -> Result:
         if self.armed:
             return Result.ACCEPTED
-        if self.crashed:
+        if self.crashed or (not force and self.arming_blocker(now) is not None):
             return Result.DENIED
-        if not force:
-            if not self.position_fix:
-                return Result.DENIED  # preflight check: no global position
-            if self.battery.remaining < self.params.battery_critical:
-                return Result.DENIED  # preflight check: battery critical
-            if self.mode not in _ARMABLE or (self.mode == "offboard" and not self.stream_ok(now)):
-                return Result.DENIED
         self.armed = True
         self._armed_at = now
         self._flown = not self.on_ground
