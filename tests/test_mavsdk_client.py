@@ -217,13 +217,12 @@ class Companion:
             self.last_setpoint = time.monotonic()
             await asyncio.sleep(0.05)
 
-    async def stop(self) -> float:
-        """Stop the stream at once; returns the time of the last setpoint sent."""
-        assert self._task is not None
-        self._task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await self._task
-        assert self.last_setpoint is not None
+    async def stop(self) -> float | None:
+        """Stop the stream at once (idempotent); returns the time of the last setpoint sent."""
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
         return self.last_setpoint
 
     def request_offboard(self) -> None:
@@ -249,7 +248,7 @@ async def _offboard_loss(vehicle: int, loss_s: float | None) -> None:
         companion = Companion(vehicle)
         try:
             companion.start(yaw)
-            await asyncio.sleep(1.5)  # PX4 wants the setpoint stream before it engages offboard
+            await asyncio.sleep(1.5)  # setpoints stream before the switch, as PX4 requires
             for _ in range(3):  # a command is resent until its effect shows, as MAVLink senders retry
                 companion.request_offboard()
                 with contextlib.suppress(AssertionError):
@@ -259,19 +258,19 @@ async def _offboard_loss(vehicle: int, loss_s: float | None) -> None:
             await asyncio.sleep(2.0)
             assert modes.value == FlightMode.OFFBOARD, f"left offboard while setpoints streamed: {modes.changes}"
             last = await companion.stop()
+            assert last is not None
             await modes.until(
                 f"leaving OFFBOARD after the setpoints stopped (COM_OF_LOSS_T {timeout_s:g} s)",
                 timeout_s + 3.0,
                 lambda m: m != FlightMode.OFFBOARD,
             )
-            left_at, mode = modes.changes[-1]
+            left_at, mode = next((t, m) for t, m in modes.changes if t > last and m != FlightMode.OFFBOARD)
             delay = left_at - last
             assert mode == FlightMode.POSCTL, f"fell back to {mode!r}, PX4 (COM_OBL_RC_ACT 0) goes to Position"
             assert timeout_s <= delay <= timeout_s + 0.7, f"left offboard {delay:.3f} s after the last setpoint"
         finally:
             await modes.close()
-            if companion._task is not None and not companion._task.done():
-                await companion.stop()
+            await companion.stop()
             companion.close()
         await land(d)
 
