@@ -22,10 +22,15 @@ class Battery:
     remaining: float = 1.0  # fraction of capacity
     current_a: float = IDLE_A
 
-    def step(self, dt: float, thrust: float, armed: bool) -> None:
-        """Drain for dt seconds at collective thrust (0..1 of the motors' maximum)."""
+    def step(self, dt: float, thrust: float, armed: bool, drain_s: float = 0.0, min_pct: float = 0.0) -> None:
+        """Drain for dt seconds at collective thrust (0..1 of the motors' maximum); with drain_s > 0
+        instead as PX4 SITL does (SIM_BAT_DRAIN, SIM_BAT_MIN_PCT): linearly while armed, down to min_pct."""
         t = min(max(thrust, 0.0), 1.0) if armed else 0.0
         self.current_a = IDLE_A + FULL_THRUST_A * t**1.5
+        if drain_s > 0.0:
+            if armed:
+                self.remaining = max(min(self.remaining, min_pct / 100.0), self.remaining - dt / drain_s)
+            return
         self.remaining = max(0.0, self.remaining - self.current_a * dt / 3.6 / self.capacity_mah)
 
     @property

@@ -216,7 +216,6 @@ class VehicleEndpoint:
         if self.rx.buf_len() > 0:  # a truncated packet: drop it rather than splice it with the next datagram
             self.stats["malformed"] += 1
             self.rx = self._parser()
-        good = False
         for msg in msgs:
             kind = msg.get_type()
             if kind == "BAD_DATA":
@@ -225,15 +224,13 @@ class VehicleEndpoint:
             if isinstance(msg, mavlink.MAVLink_unknown):  # an id outside common.xml (its CRC cannot be checked)
                 self.stats["unknown_id"] += 1
                 continue
-            good = True
+            self.peer = addr  # answer whoever sent this valid packet, the ACK it is about to get included
             self.stats["received"] += 1
             try:
                 self._dispatch(kind, msg, now)
             except (ValueError, TypeError, OverflowError, ArithmeticError) as exc:
                 self.stats["bad_fields"] += 1
                 self._event(f"dropped {kind} with unusable fields ({exc.__class__.__name__})")
-        if good:
-            self.peer = addr
 
     def _addressed(self, msg: mavlink.MAVLink_message, broadcast: bool) -> bool:
         """Meant for this autopilot (system id, or 0 where the protocol allows broadcast); counted if not."""

@@ -44,6 +44,9 @@ class Params:
     battery_low: float = _p("BAT_LOW_THR", 0.15, 0.12, 0.5)  # fraction of capacity: warn
     battery_critical: float = _p("BAT_CRIT_THR", 0.07, 0.05, 0.5)  # fraction: failsafe action
     battery_action: int = _p("COM_LOW_BAT_ACT", 2, 0, 3, INT)  # 0 warn, 2 land, 3 rtl at critical
+    battery_drain_s: float = _p("SIM_BAT_DRAIN", 0.0, 0.0, 86400.0)  # PX4 SITL's: empty the pack in this
+    # many armed seconds (0, our default: drain with thrust instead); it stops at SIM_BAT_MIN_PCT
+    battery_min_pct: float = _p("SIM_BAT_MIN_PCT", 50.0, 0.0, 100.0)
     # multicopter position control (mc_pos_control), ENU inside, limits as in PX4
     cruise_speed: float = _p("MPC_XY_CRUISE", 5.0, 0.0, 20.0)  # auto-mode horizontal speed
     max_speed_xy: float = _p("MPC_XY_VEL_MAX", 12.0, 0.0, 20.0)

@@ -6,7 +6,7 @@ as a `Target` (PX4's trajectory setpoint) for the cascaded controller; the physi
 arming checks, auto-disarm (COM_DISARM_PRFLT, COM_DISARM_LAND), takeoff to an
 AMSL-derived height then Hold, Land with disarm on touchdown (then Hold, a mode that
 allows arming again, as PX4's user-mode intention does after a landing), a simple RTL,
-Offboard with PX4's admission rule (setpoints must already stream) and loss failsafe
+Offboard with PX4's admission rule (a setpoint must be recent) and loss failsafe
 (COM_OF_LOSS_T -> COM_OBL_RC_ACT), injected failures (GPS, motors, lidar) and crashes.
 Mode names are the ones of `companion.link.px4`, so the encoding into
 HEARTBEAT.custom_mode has one implementation. `update(now)` runs on an explicit clock,
@@ -32,8 +32,6 @@ from sim_bridge.params import Params
 from sim_bridge.setpoint import Target
 
 GROUND_Z = 0.0  # the ground plane of the shared frame
-OFFBOARD_GAP_S = 0.5  # a longer gap between setpoints breaks the stream (PX4 needs > 2 Hz)
-OFFBOARD_ENGAGE_S = 1.0  # stream age PX4 wants before it engages offboard
 MOTORS = 4
 
 
@@ -115,7 +113,6 @@ class Vehicle:
         self._landed_since: float | None = None
         self._sp: Target | None = None
         self._sp_t = -math.inf
-        self._stream_start = 0.0
 
     # ---- observation -------------------------------------------------------------
     @property
@@ -169,8 +166,11 @@ class Vehicle:
         return [i for i in range(MOTORS) if f"motor{i + 1}" in self.failures]
 
     def stream_ok(self, now: float) -> bool:
-        """PX4's offboard admission: setpoints arriving at > 2 Hz for about the last second."""
-        return now - self._sp_t <= OFFBOARD_GAP_S and now - self._stream_start >= OFFBOARD_ENGAGE_S
+        """PX4's offboard admission (OffboardChecks, v1.14+): a setpoint within the last COM_OF_LOSS_T.
+
+        PX4's guide asks for a stream of about a second before switching (our companion primes
+        1 s); the check itself only wants a recent one, which is what MAVSDK's Offboard.start relies on."""
+        return now - self._sp_t <= self.params.offboard_loss_s
 
     # ---- commands ------------------------------------------------------------------
     def preflight_failure(self) -> str | None:
@@ -249,8 +249,6 @@ class Vehicle:
 
     def offboard_setpoint(self, now: float, target: Target) -> None:
         """An offboard setpoint (already decoded to ENU); it counts for the stream whatever the mode."""
-        if now - self._sp_t > OFFBOARD_GAP_S:
-            self._stream_start = now
         self._sp, self._sp_t = target, now
 
     def velocity_setpoint(self, now: float, vel_enu: np.ndarray, yaw: float | None = None) -> None:
@@ -284,7 +282,9 @@ class Vehicle:
     def update(self, now: float) -> None:
         """The commander's tick, after the physics wrote `body`: failsafes, landing, mode progress."""
         if self._last_update is not None:
-            self.battery.step(max(0.0, now - self._last_update), self.body.thrust, self.armed)
+            p = self.params
+            dt = max(0.0, now - self._last_update)
+            self.battery.step(dt, self.body.thrust, self.armed, p.battery_drain_s, p.battery_min_pct)
         self._last_update = now
         self._failsafes(now)
         if not self.on_ground:

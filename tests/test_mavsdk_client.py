@@ -283,3 +283,29 @@ def test_offboard_loss_after_com_of_loss_t_set_by_mavsdk(sim):
 @pytest.mark.timeout(150)
 def test_offboard_loss_after_default_com_of_loss_t(sim):
     run(sim, _offboard_loss(2, None))
+
+
+# ---- low-battery failsafe ------------------------------------------------------------------------------
+async def _battery_runs_out(vehicle: int) -> None:
+    async with connect(vehicle) as d:
+        await d.param.set_param_float("SIM_BAT_DRAIN", 25.0)  # PX4 SITL's battery simulation parameters
+        await d.param.set_param_float("SIM_BAT_MIN_PCT", 5.0)
+        await take_off(d)
+        battery = Latest(d.telemetry.subscribe_battery())
+        modes = Latest(d.telemetry.subscribe_flight_mode())
+        try:
+            await modes.until("LAND after the battery went critical", 40.0, lambda m: m == FlightMode.LAND)
+            left = battery.value.remaining_percent
+            # BAT_CRIT_THR is 7 %; BATTERY_STATUS comes at 1 Hz while this drain takes 4 % a second
+            assert left < 12.0, f"landed with {left:.1f} % left"
+        finally:
+            await battery.close()
+            await modes.close()
+        await within("disarmed after the failsafe landing", 40.0, first(d.telemetry.subscribe_armed(), lambda a: not a))
+        with pytest.raises(Exception, match="DENIED|denied"):
+            await d.action.arm()  # PX4 refuses to arm on a critical battery
+
+
+@pytest.mark.timeout(150)
+def test_mavsdk_sees_the_low_battery_failsafe_land(sim):
+    run(sim, _battery_runs_out(4))

@@ -54,10 +54,8 @@ def test_offboard_admission_follow_and_loss_failsafe():
     rig = airborne()
     v = rig.v
     assert v.set_mode("offboard", rig.t) == Result.TEMPORARILY_REJECTED and v.mode == "hold"
-    rig.run(0.6, (0.0, 0.0, 0.0))
-    assert v.set_mode("offboard", rig.t) == Result.TEMPORARILY_REJECTED  # stream too young
-    rig.run(0.6, (0.0, 0.0, 0.0))
-    assert v.set_mode("offboard", rig.t) == Result.ACCEPTED
+    rig.run(0.1, (0.0, 0.0, 0.0))
+    assert v.set_mode("offboard", rig.t) == Result.ACCEPTED  # one recent setpoint suffices (PX4 OffboardChecks)
     rig.run(6.0, (1.0, 0.5, 0.0), yaw=math.radians(60))
     assert np.allclose(v.vel, (1.0, 0.5, 0.0), atol=0.05)  # the PI velocity loop settles in a few seconds
     assert heading_error(v.heading, math.radians(60)) < 0.03
@@ -134,10 +132,12 @@ def test_gps_loss_in_flight_lands():
 
 def test_critical_battery_lands():
     rig = airborne(3.0)
-    rig.v.battery.remaining = 0.0705  # a few seconds of hover above BAT_CRIT_THR (7 %)
-    rig.run(10.0)
-    assert any(e.startswith("battery critical") for e in rig.events)
-    assert not rig.v.armed and rig.v.on_ground
+    rig.v.params.battery_drain_s, rig.v.params.battery_min_pct = 12.0, 5.0  # PX4 SITL's SIM_BAT_DRAIN / _MIN_PCT
+    rig.run(12.0)
+    assert any(e.startswith("battery low") for e in rig.events)
+    assert any(e.startswith("battery critical") for e in rig.events) and rig.v.mode == "land"
+    rig.run(6.0)
+    assert not rig.v.armed and rig.v.on_ground and rig.v.battery.remaining == 0.05  # stops at SIM_BAT_MIN_PCT
     assert rig.v.arm(rig.t) == Result.DENIED  # preflight check: battery critical
 
 
