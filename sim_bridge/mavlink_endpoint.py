@@ -2,7 +2,9 @@
 
 Ports follow PX4 SITL: vehicle i binds 127.0.0.1:(base + 40 + i) and sends to
 127.0.0.1:(base + i), where the companion listens (`udpin:0.0.0.0:14540+i`). Like PX4 it
-also answers whoever last sent it a valid packet, if that is another address.
+also answers whoever last sent it a valid packet, if that is another address, and with
+a GCS port (PX4 SITL's 14550) it sends everything there too, so one ground station sees
+every vehicle and can command each through the address its packets came from.
 System id i + 1, component 1 (MAV_COMP_ID_AUTOPILOT1).
 
 Encoding and parsing use pymavlink's generated MAVLink 2 class (the one
@@ -116,10 +118,12 @@ class VehicleEndpoint:
         base_port: int,
         boot_time: float,
         on_event: Callable[[str], None] | None = None,
+        gcs_port: int | None = None,
     ) -> None:
         self.sysid = index + 1
         self.local = (HOST, base_port + px4.VEHICLE_PORT_OFFSET + index)
         self.remote = (HOST, base_port + index)
+        self._fixed = (self.remote,) if gcs_port is None else (self.remote, (HOST, gcs_port))  # always sent to
         self.vehicle = vehicle
         self.geo = geo
         self.boot = boot_time
@@ -181,7 +185,7 @@ class VehicleEndpoint:
         if self._link_down:
             self.stats["cut_tx"] += 1
             return
-        for addr in (self.remote, self.peer) if self.peer not in (None, self.remote) else (self.remote,):
+        for addr in self._fixed if self.peer is None or self.peer in self._fixed else (*self._fixed, self.peer):
             try:
                 self.sock.sendto(buf, addr)
             except (BlockingIOError, ConnectionRefusedError):

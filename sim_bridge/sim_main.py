@@ -45,6 +45,12 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
         "--duration", type=float, default=None, help="stop after this many seconds (default: run until SIGINT/SIGTERM)"
     )
     p.add_argument(
+        "--gcs-port",
+        type=int,
+        default=None,
+        help="also send every vehicle's MAVLink to this local UDP port, as PX4 SITL does to 14550 (default: off)",
+    )
+    p.add_argument(
         "--cut-link",
         action="append",
         default=[],
@@ -85,6 +91,8 @@ def _main(argv: list[str] | None = None) -> int:
     if a.duration is not None and not a.duration > 0:
         raise UserError(f"--duration {a.duration}: must be a positive number of seconds")
     cuts = _cut_links(a.cut_link, n)
+    if a.gcs_port is not None and not 1024 <= a.gcs_port <= 65535:
+        raise UserError(f"--gcs-port {a.gcs_port}: must be a UDP port in 1024..65535, e.g. 14550")
     if n != scenario.swarm.drones:
         try:
             scenario = scenario.with_drones(n)
@@ -96,6 +104,7 @@ def _main(argv: list[str] | None = None) -> int:
         a.base_port,
         truth_log=a.truth_log,
         log=lambda text: print(f"swarm-sim: {text}", file=sys.stderr, flush=True),
+        gcs_port=a.gcs_port,
     )
     for cut in cuts:
         sim.cut_link(*cut)

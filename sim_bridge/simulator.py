@@ -38,6 +38,7 @@ class Simulator:
         base_port: int,
         truth_log: str | Path | None = None,
         log: Callable[[str], None] | None = None,
+        gcs_port: int | None = None,
     ) -> None:
         self.scenario = scenario
         self.base_port = base_port
@@ -54,7 +55,7 @@ class Simulator:
         self.endpoints: list[VehicleEndpoint] = []
         for i, start in enumerate(scenario.start_positions()):
             v = Vehicle(start, heading=heading)
-            ep = VehicleEndpoint(i, v, lidar, geo, base_port, boot, on_event=self._say_for(i + 1))
+            ep = VehicleEndpoint(i, v, lidar, geo, base_port, boot, on_event=self._say_for(i + 1), gcs_port=gcs_port)
             v.on_event = ep.vehicle_event  # vehicle events: the log and a STATUSTEXT to the client
             self.vehicles.append(v)
             self.endpoints.append(ep)

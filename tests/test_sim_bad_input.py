@@ -79,8 +79,19 @@ def test_port_in_use():
         (("--cut-link", "0:5"), "I:START:DURATION"),
         (("--cut-link", "0:-1:3"), "START >= 0"),
         (("--cut-link", "0:1:0", "--cut-link", "0:1:1"), "DURATION > 0"),
+        (("--gcs-port", "80"), "--gcs-port 80"),
     ],
-    ids=["zero-vehicles", "not-a-number", "low-port", "unknown-flag", "cut-index", "cut-form", "cut-start", "cut-zero"],
+    ids=[
+        "zero-vehicles",
+        "not-a-number",
+        "low-port",
+        "unknown-flag",
+        "cut-index",
+        "cut-form",
+        "cut-start",
+        "cut-zero",
+        "gcs-port",
+    ],
 )
 def test_bad_flags(args, needle):
     _one_line_error(_run(*args, "--duration", "1"), needle)
