@@ -9,6 +9,7 @@ import numpy as np
 from companion.scenario import SCENARIO_DIR, load_scenario
 from companion.settings import parse_model
 from sim_bridge.fleet import Wind
+from sim_bridge.setpoint import Target
 from sim_bridge.simulator import TICK_S, Simulator
 from sim_bridge.vehicle import Result
 from tests.flight_rig import Rig
@@ -120,3 +121,18 @@ def test_vehicle_that_touches_a_wall_crashes():
     _fly(sim, 3.0, {0: (1.0, 0.0, 0.0), 1: (0.0, 0.0, 0.0)})
     assert [(c.kind, c.ids) for c in sim.contact_log] == [("obstacle", (0,))]
     assert sim.vehicles[0].crashed and not sim.vehicles[1].crashed
+
+
+def test_offboard_position_and_acceleration_setpoints_are_flown():
+    rig = Rig()
+    rig.airborne(3.0)
+    rig.offboard()
+    goal = np.array([4.0, -2.0, 4.0])
+    for _ in range(round(8.0 / TICK_S / 2)):  # a position setpoint at 25 Hz
+        rig.v.offboard_setpoint(rig.t, Target.position(goal))
+        rig.run(2 * TICK_S)
+    assert np.linalg.norm(rig.v.pos - goal) < 0.15 and np.linalg.norm(rig.v.vel) < 0.1
+    for _ in range(round(1.0 / TICK_S / 2)):  # then acceleration alone: 1 m/s^2 east, open loop
+        rig.v.offboard_setpoint(rig.t, Target(acc=np.array([1.0, 0.0, 0.0])))
+        rig.run(2 * TICK_S)
+    assert 0.7 < rig.v.vel[0] < 1.3 and abs(rig.v.vel[1]) < 0.2
