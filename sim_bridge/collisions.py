@@ -35,22 +35,23 @@ class ContactDetector:
         self.edges = polygon_edges(polygons)
         self.radius = radius
         self._touching: set[tuple[str, tuple[int, ...]]] = set()
-        self._pairs: tuple[np.ndarray, np.ndarray] = np.triu_indices(0, k=1)
+        self._n, self._pairs = 0, np.triu_indices(0, k=1)
 
     def check(self, t: float, positions: np.ndarray) -> list[Contact]:
         """New contacts among (N, 3) positions at time t."""
         found: list[Contact] = []
         now: set[tuple[str, tuple[int, ...]]] = set()
-        if len(self._pairs[0]) != len(positions) * (len(positions) - 1) // 2:
-            self._pairs = np.triu_indices(len(positions), k=1)
-        a, b = self._pairs
-        gap = positions[a] - positions[b]
-        d2 = np.einsum("ij,ij->i", gap, gap)
-        for k in np.flatnonzero(d2 < 4.0 * self.radius**2):
-            pair = (int(a[k]), int(b[k]))
-            now.add(("vehicle", pair))
-            if ("vehicle", pair) not in self._touching:
-                found.append(Contact(t, "vehicle", pair, float(np.sqrt(d2[k]))))
+        if len(positions) != self._n:
+            self._n, self._pairs = len(positions), np.triu_indices(len(positions), k=1)
+        if self._n > 1:
+            a, b = self._pairs
+            gap = positions[a] - positions[b]
+            d2 = np.einsum("ij,ij->i", gap, gap)
+            for k in np.flatnonzero(d2 < 4.0 * self.radius**2):
+                pair = (int(a[k]), int(b[k]))
+                now.add(("vehicle", pair))
+                if ("vehicle", pair) not in self._touching:
+                    found.append(Contact(t, "vehicle", pair, float(np.sqrt(d2[k]))))
         if self.polygons:
             xy = positions[:, :2]
             wall = distance_to_edges(xy, self.edges)

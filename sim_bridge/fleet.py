@@ -1,6 +1,6 @@
-"""The physics of every simulated vehicle: one JSBSim model each, one position controller for all.
+"""The physics of every simulated vehicle: one JSBSim model and one position controller each.
 
-A tick (`run_until`) is: the commanders' targets -> PX4-like position control for the whole
+A tick (`run_until`) is: the commanders' targets -> PX4-like position control of each
 vehicle (`flight_control`) -> the attitude/rate/motor loops and rigid-body dynamics in
 JSBSim at PHYSICS_HZ (C++, `jsbsim/aircraft/quadrotor`) -> state read back into each
 vehicle's `BodyState` -> each commander's `update`. Only a handful of properties cross the
@@ -26,7 +26,7 @@ PHYSICS_HZ = 250.0
 MODEL_ROOT = Path(__file__).resolve().parent / "jsbsim"
 MODEL = "quadrotor"
 FT = 0.3048
-REST_HEIGHT = 0.0588  # centre of gravity above the ground when sitting on the feet, m (about)
+REST_HEIGHT = 0.0588  # where the vehicle is dropped: centre of gravity above the ground on its feet, m
 SETTLE_STEPS = 125  # let each vehicle settle on its feet before the clock starts
 ON_GROUND_Z = 0.03  # feet within this of the ground and barely moving: landed
 MAX_STEPS = 125  # after a stall, integrate at most 0.5 s per tick
@@ -124,7 +124,7 @@ class Fleet:
         for i, v in enumerate(self.vehicles):
             b = v.body
             cmd = self.controls[i].step(
-                v.target(), v.params, tuple(b.pos), tuple(b.vel), tuple(b.acc), float(b.att[2]), b.on_ground, h
+                v.target(), v.params, b.pos.tolist(), b.vel.tolist(), b.acc.tolist(), float(b.att[2]), b.on_ground, h
             )
             self._command(i, v, cmd)
         for _ in range(steps):

@@ -13,6 +13,7 @@ Targets follow PX4's trajectory setpoint: NaN components are not set.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from sim_bridge.params import Params
@@ -61,9 +62,9 @@ class PositionControl:
         self,
         target: Target | None,
         p: Params,
-        pos: tuple[float, float, float],
-        vel: tuple[float, float, float],
-        acc: tuple[float, float, float],
+        pos: Sequence[float],
+        vel: Sequence[float],
+        acc: Sequence[float],
         yaw: float,
         landed: bool,
         dt: float,
