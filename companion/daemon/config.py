@@ -23,6 +23,8 @@ class SwarmSection(Strict):
 
 class AutopilotSection(Strict):
     url: str = Field(default="udpin:0.0.0.0:14540", description="pymavlink connection string")
+    dialect: Literal["px4", "ardupilot"] = "px4"
+    backend: Literal["pymavlink", "mavsdk"] = "pymavlink"
     heartbeat_timeout_s: float = Field(default=3.0, gt=0.0, le=60.0)
 
 
