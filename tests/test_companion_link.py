@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from companion.frames import GeoOrigin
+from companion.link import px4
 from companion.link.mavlink_link import MavlinkLink
 from tests.procs import start_sim, stop
 
@@ -37,7 +38,9 @@ def test_two_vehicles_local_zero_shared_frame_true(tmp_path: Path) -> None:
     scenario = tmp_path / "two.toml"
     scenario.write_text(SCENARIO)
     sim = start_sim(scenario, 2, BASE_PORT)
-    links = [MavlinkLink(f"udpin:127.0.0.1:{BASE_PORT + i}", source_system=i + 1) for i in range(2)]
+    links = [
+        MavlinkLink(f"udpin:127.0.0.1:{BASE_PORT + i}", source_system=i + 1, dialect=px4.DIALECT) for i in range(2)
+    ]
     try:
         origin = GeoOrigin(-33.86, 151.21, 40.0)
         end = time.monotonic() + 10.0

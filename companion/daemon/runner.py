@@ -24,8 +24,8 @@ from companion.daemon.config import CompanionConfig
 from companion.daemon.flight_log import FlightLog
 from companion.daemon.lifecycle import OFFBOARD_EXPECTED, STREAMING, TERMINAL, Phase
 from companion.frames import GeoOrigin
-from companion.link import px4
-from companion.link.mavlink_link import CommandResult, MavlinkLink
+from companion.link.factory import open_link
+from companion.link.mavlink_link import CommandResult
 from companion.link.obstacle_distance import obstacle_points
 from companion.link.telemetry import Telemetry
 from companion.mission import MissionSpec
@@ -55,7 +55,9 @@ class Companion:
         self.controller = controller
         self.heading = math.atan2(self.setup.u_ref[1], self.setup.u_ref[0])
         self.log = FlightLog(cfg.log.dir, cfg.drone_id)
-        self.link = MavlinkLink(cfg.autopilot.url, source_system=cfg.drone_id + 1)
+        ap = cfg.autopilot
+        self.link = open_link(ap.url, ap.dialect, ap.backend, source_system=cfg.drone_id + 1)
+        self.dialect = self.link.dialect
         self.bus = SwarmBus(
             swarm_id=cfg.swarm.id,
             drone_id=cfg.drone_id,
@@ -68,6 +70,7 @@ class Companion:
         self._commands = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mavlink-cmd")
         self._pending: Future[CommandResult] | None = None
         self._next_try = 0.0
+        self._takeoff_accepted = False
         self._seq = 0
         self.deadline_misses = 0
         self._stop = threading.Event()
@@ -97,13 +100,14 @@ class Companion:
 
     def _advance(self, tel: Telemetry, position: np.ndarray, at_goal: bool) -> None:
         now = time.monotonic()
-        mode = px4.mode_name(tel.custom_mode)
+        mode = self.dialect.mode_name(tel.custom_mode)
+        flying = self.dialect.flying_mode
         if self.phase not in TERMINAL and self.phase != Phase.CONNECTING:
             if now - tel.heartbeat_at > self.cfg.autopilot.heartbeat_timeout_s:
                 self._enter(Phase.LINK_LOST, "autopilot heartbeat lost: not commanding")
                 return
-        if self.phase in OFFBOARD_EXPECTED and mode != "offboard":
-            self._enter(Phase.OVERRIDDEN, f"vehicle left offboard for {mode}: hands off")
+        if self.phase in OFFBOARD_EXPECTED and mode != flying:
+            self._enter(Phase.OVERRIDDEN, f"vehicle left {flying} for {mode}: hands off")
             return
         p = self.phase
         if p == Phase.CONNECTING:
@@ -113,8 +117,12 @@ class Companion:
             if tel.has_position:
                 self._enter(Phase.WAIT_START if not self.cfg.flight.autostart else Phase.ARMING)
         elif p == Phase.ARMING:
+            arm_mode = self.dialect.arm_mode
             if tel.armed:
                 self._enter(Phase.TAKING_OFF)
+            elif arm_mode is not None and mode != arm_mode:  # e.g. ArduPilot: GUIDED, seen in the heartbeat
+                if (r := self._command(self.link.set_mode, arm_mode)) is not None and not r.accepted:
+                    self.log.write("command", what=arm_mode, result=r.describe())
             elif (r := self._command(self.link.arm)) is not None and not r.accepted:
                 self.log.write("command", what="arm", result=r.describe())
         elif p == Phase.TAKING_OFF:
@@ -123,29 +131,31 @@ class Companion:
             elif now - self.phase_since > self.cfg.flight.takeoff_timeout_s:
                 self._enter(Phase.FAILED, "take-off did not reach the mission altitude")
                 self._commands.submit(self.link.land)
-            elif mode != "takeoff" and not (mode == "hold" and position[2] > 0.5):
+            elif not self._takeoff_accepted:
                 target = self.origin.alt_m + self.cfg.mission.altitude
-                if (r := self._command(self.link.takeoff, target)) is not None and not r.accepted:
-                    self.log.write("command", what="takeoff", result=r.describe())
+                if (r := self._command(self.link.takeoff, target)) is not None:
+                    self._takeoff_accepted = r.accepted
+                    if not r.accepted:
+                        self.log.write("command", what="takeoff", result=r.describe())
         elif p == Phase.PRIMING:
             if now - self.phase_since >= PRIME_S:
                 self._enter(Phase.ENTERING_OFFBOARD)
         elif p == Phase.ENTERING_OFFBOARD:
-            if mode == "offboard":
+            if mode == flying:
                 self._enter(Phase.MISSION)
-            elif (r := self._command(self.link.set_mode, "offboard")) is not None and not r.accepted:
-                self.log.write("command", what="offboard", result=r.describe())
+            elif (r := self._command(self.link.set_mode, flying)) is not None and not r.accepted:
+                self.log.write("command", what=flying, result=r.describe())
         elif p == Phase.MISSION:
             if at_goal:
                 self._enter(Phase.AT_GOAL, f"goal line passed; {self.cfg.flight.at_goal}")
         elif p == Phase.AT_GOAL:
-            wanted = self.cfg.flight.at_goal
+            wanted = self.dialect.hold_mode if self.cfg.flight.at_goal == "hold" else "land"
             if mode == wanted:
                 self._enter(Phase.DONE)
-            elif wanted == "hold":
-                self._command(self.link.set_mode, "hold")
-            else:
+            elif wanted == "land":
                 self._command(self.link.land)
+            else:
+                self._command(self.link.set_mode, wanted)
 
     def _goal_reached(self, position: np.ndarray, obs: Observation) -> bool:
         """Past the line, and either every neighbour is too or this drone is well clear of it."""
@@ -189,7 +199,7 @@ class Companion:
         self.log.write(
             "tick",
             phase=self.phase.value,
-            mode=px4.mode_name(tel.custom_mode),
+            mode=self.dialect.mode_name(tel.custom_mode),
             armed=tel.armed,
             p=position,
             v=velocity,
@@ -222,7 +232,7 @@ class Companion:
         health = Health.POSITION_OK
         if tel.armed:
             health |= Health.ARMED
-        if px4.mode_name(tel.custom_mode) == "offboard":
+        if self.dialect.mode_name(tel.custom_mode) == self.dialect.flying_mode:
             health |= Health.OFFBOARD
         if self.phase not in (Phase.LINK_LOST, Phase.CONNECTING):
             health |= Health.AUTOPILOT_LINK_OK
@@ -275,7 +285,7 @@ class Companion:
     def shutdown(self) -> None:
         """Leave the vehicle safe: if this companion was flying it in offboard, ask for hold."""
         if self.phase in STREAMING:
-            result = self.link.set_mode("hold")
+            result = self.link.set_mode(self.dialect.hold_mode)
             self.log.write("command", what="hold on shutdown", result=result.describe())
         self.log.write(
             "shutdown", phase=self.phase.value, deadline_misses=self.deadline_misses, bus=self.bus.counters()

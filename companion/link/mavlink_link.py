@@ -22,13 +22,11 @@ from pymavlink import mavutil  # noqa: E402
 
 from companion.errors import UserError  # noqa: E402
 from companion.frames import enu_to_ned  # noqa: E402
-from companion.link import px4  # noqa: E402
+from companion.link.dialect import Dialect  # noqa: E402
 from companion.link.telemetry import Telemetry  # noqa: E402
 
 mav = mavutil.mavlink
 
-# velocity + yaw; position, acceleration and yaw rate ignored (PX4 offboard velocity control)
-TYPE_MASK_VELOCITY_YAW = 0x09C7
 COMMAND_RETRIES = 3  # as MAVSDK: 3 tries, 0.5 s apart
 COMMAND_TIMEOUT_S = 0.5
 
@@ -49,9 +47,16 @@ class CommandResult:
 
 
 class MavlinkLink:
-    """A connection to one autopilot (PX4 dialect), e.g. url 'udpin:0.0.0.0:14540'."""
+    """A connection to one autopilot speaking `dialect`, e.g. url 'udpin:0.0.0.0:14540'."""
 
-    def __init__(self, url: str, source_system: int, source_component: int = mav.MAV_COMP_ID_ONBOARD_COMPUTER):
+    def __init__(
+        self,
+        url: str,
+        source_system: int,
+        dialect: Dialect,
+        source_component: int = mav.MAV_COMP_ID_ONBOARD_COMPUTER,
+    ):
+        self.dialect = dialect
         try:
             self._conn = mavutil.mavlink_connection(
                 url, source_system=source_system, source_component=source_component, autoreconnect=True
@@ -111,6 +116,7 @@ class MavlinkLink:
             if kind == "GLOBAL_POSITION_INT":
                 t.global_at = time.monotonic()
                 t.lat_deg, t.lon_deg, t.alt_amsl_m = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
+                t.home_amsl_m = (msg.alt - msg.relative_alt) * 1e-3
                 t.velocity_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 0.01
             elif kind == "LOCAL_POSITION_NED":
                 t.local_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
@@ -175,13 +181,14 @@ class MavlinkLink:
 
     def takeoff(self, altitude_amsl_m: float) -> CommandResult:
         nan = math.nan
-        return self.command(mav.MAV_CMD_NAV_TAKEOFF, -1.0, 0.0, 0.0, nan, nan, nan, altitude_amsl_m)
+        param7 = self.dialect.takeoff_param7(altitude_amsl_m, self.telemetry().home_amsl_m)
+        return self.command(mav.MAV_CMD_NAV_TAKEOFF, -1.0, 0.0, 0.0, nan, nan, nan, param7)
 
     def land(self) -> CommandResult:
         return self.command(mav.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan)
 
     def set_mode(self, name: str) -> CommandResult:
-        flag, main, sub = px4.set_mode_params(name)
+        flag, main, sub = self.dialect.set_mode_params(name)
         return self.command(mav.MAV_CMD_DO_SET_MODE, flag, main, sub)
 
     def send_velocity(self, velocity_enu: np.ndarray, yaw_enu: float) -> None:
@@ -192,7 +199,7 @@ class MavlinkLink:
         self._send(
             "set_position_target_local_ned_send",
             boot_ms, self.target_system, mav.MAV_COMP_ID_AUTOPILOT1, mav.MAV_FRAME_LOCAL_NED,
-            TYPE_MASK_VELOCITY_YAW, 0.0, 0.0, 0.0, float(v[0]), float(v[1]), float(v[2]),
+            self.dialect.velocity_type_mask, 0.0, 0.0, 0.0, float(v[0]), float(v[1]), float(v[2]),
             0.0, 0.0, 0.0, yaw_ned, 0.0,
         )  # fmt: skip
 

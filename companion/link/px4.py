@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from enum import IntEnum
 
+from companion.link.dialect import Dialect
+
 
 class MainMode(IntEnum):
     MANUAL = 1
@@ -71,6 +73,21 @@ def set_mode_params(name: str) -> tuple[float, float, float]:
     main, sub = _BY_NAME[name]
     return 1.0, float(main), float(sub)
 
+
+def _takeoff_param7(target_amsl_m: float, _home_amsl_m: float) -> float:
+    return target_amsl_m  # PX4 takes the target altitude above mean sea level
+
+
+DIALECT = Dialect(
+    name="px4",
+    flying_mode="offboard",
+    hold_mode="hold",
+    arm_mode=None,
+    velocity_type_mask=0x09C7,  # velocity + yaw; position, acceleration and yaw rate ignored
+    mode_name=mode_name,
+    set_mode_params=set_mode_params,
+    takeoff_param7=_takeoff_param7,
+)
 
 # Ports of PX4 SITL: instance i sends to UDP 14540+i (the offboard API port) from 14580+i.
 OFFBOARD_PORT_BASE = 14540

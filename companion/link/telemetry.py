@@ -25,6 +25,7 @@ class Telemetry:
     lat_deg: float = math.nan
     lon_deg: float = math.nan
     alt_amsl_m: float = math.nan
+    home_amsl_m: float = math.nan  # from GLOBAL_POSITION_INT: alt - relative_alt
     velocity_ned: np.ndarray = field(default_factory=lambda: np.zeros(3))
     local_ned: np.ndarray = field(
         default_factory=lambda: np.full(3, np.nan)
