@@ -1,6 +1,7 @@
 """`swarm-companion`: run one drone of the swarm from its configuration file.
 
 swarm-companion --config FILE        fly this drone
+swarm-companion check-config FILE    validate a config; print it with every default filled in (TOML)
 swarm-companion bench NAME [...]     controller benchmarks (e.g. `bench prc`)
 """
 
@@ -44,6 +45,25 @@ def _main(argv: list[str] | None = None) -> int:
     return companion.run(args.duration)
 
 
+def _check_config(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(
+        prog="swarm-companion check-config",
+        description="Validate a drone's configuration on this computer (devices, TLS and obstacle files too);"
+        " print it with every default filled in, as TOML. Exit 0 if it is usable, 2 if not.",
+    )
+    ap.add_argument("file", help="the drone's TOML configuration file")
+    args = ap.parse_args(argv)
+    from companion.daemon.config import load_config, load_virtual_obstacles, resolved_toml
+
+    cfg = load_config(args.file)
+    obstacles = load_virtual_obstacles(cfg)
+    print(f"# {args.file}: OK. Resolved configuration, every default filled in.")
+    if cfg.obstacles.virtual_file is not None:
+        print(f"# virtual obstacles: {len(obstacles)} polygon(s) from {cfg.obstacles.virtual_file}")
+    print(resolved_toml(cfg), end="", flush=True)
+    return 0
+
+
 BENCHES = {"prc": "companion.bench.prc"}
 
 
@@ -59,6 +79,8 @@ def main(argv: list[str] | None = None) -> None:
     args = sys.argv[1:] if argv is None else argv
     if args[:1] == ["bench"]:
         run_cli(lambda: _bench(args[1:]))
+    if args[:1] == ["check-config"]:
+        run_cli(lambda: _check_config(args[1:]))
     run_cli(lambda: _main(args))
 
 
