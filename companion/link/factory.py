@@ -2,12 +2,21 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from companion.link.dialect import dialect_named
 from companion.link.mavlink_link import MavlinkLink
 
+if TYPE_CHECKING:
+    from companion.link.mavsdk_link import MavsdkLink
 
-def open_link(url: str, dialect: str, backend: str, source_system: int) -> MavlinkLink:
-    """`backend` "pymavlink" (MAVSDK's joins it); `dialect` a name of `companion.link.dialect`."""
+
+def open_link(url: str, dialect: str, backend: str, source_system: int) -> MavlinkLink | MavsdkLink:
+    """`backend` "pymavlink" or "mavsdk" (loaded only when asked for); `dialect` a name of `companion.link.dialect`."""
+    if backend == "mavsdk":
+        from companion.link.mavsdk_link import MavsdkLink
+
+        return MavsdkLink(url, source_system=source_system, dialect=dialect_named(dialect))
     if backend != "pymavlink":
         raise ValueError(f"autopilot.backend {backend!r} is not available")
     return MavlinkLink(url, source_system=source_system, dialect=dialect_named(dialect))
