@@ -72,6 +72,16 @@ DEFAULT_INTERVALS = {
 }
 
 
+# Commands the vehicle may refuse (ArduPilot ACKs such a refusal FAILED, PX4 DENIED)
+_VEHICLE_COMMANDS = (
+    MAV.MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV.MAV_CMD_NAV_TAKEOFF,
+    MAV.MAV_CMD_NAV_LAND,
+    MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    MAV.MAV_CMD_DO_SET_MODE,
+)
+
+
 class Command(NamedTuple):
     """A COMMAND_LONG or COMMAND_INT, reduced to what the vehicle acts on."""
 
@@ -269,8 +279,10 @@ class VehicleEndpoint:
             return
         if d.clamped:
             self.stats["setpoint_clamped"] += 1
+        if not self.vehicle.offboard_setpoint(now, d.target):
+            self.stats["setpoint_ignored_mode"] += 1  # ArduPilot: not in GUIDED, or taking off
+            return
         self.stats["setpoints"] += 1
-        self.vehicle.offboard_setpoint(now, d.target)
 
     def _timesync(self, msg: mavlink.MAVLink_message, now: float) -> None:
         """Answer a request (tc1 == 0) with our clock in ns, echoing ts1; replies to others are not ours."""
@@ -296,21 +308,14 @@ class VehicleEndpoint:
 
     def _execute(self, cmd: Command, now: float) -> Result:
         v, p = self.vehicle, cmd.params
-        if cmd.command == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = p[1] == FORCE_MAGIC
-            if p[0] == 1.0:
-                return self._arm(now, force)
-            if p[0] == 0.0:
-                return v.disarm(now, force)
-            return Result.DENIED
-        if cmd.command == MAV.MAV_CMD_NAV_TAKEOFF:  # param7: target altitude AMSL (NaN: default height)
-            return v.takeoff(now, p[6] - self.geo.alt_m if math.isfinite(p[6]) else None)
-        if cmd.command == MAV.MAV_CMD_NAV_LAND:
-            return v.set_mode("land", now)
-        if cmd.command == MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            return v.set_mode("rtl", now)
-        if cmd.command == MAV.MAV_CMD_DO_SET_MODE:
-            return self._set_mode(p, now)
+        if cmd.command in _VEHICLE_COMMANDS:
+            result = self._vehicle_command(cmd, now)
+            refused = v.personality.refused  # ArduPilot ACKs every refusal FAILED
+            return (
+                Result(refused)
+                if refused is not None and result not in (Result.ACCEPTED, Result.UNSUPPORTED)
+                else result
+            )
         if cmd.command == MAV.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._set_interval(p[0], p[1])
         if cmd.command == MAV.MAV_CMD_REQUEST_MESSAGE:
@@ -322,12 +327,32 @@ class VehicleEndpoint:
             return self._inject_failure(p)
         return Result.UNSUPPORTED
 
+    def _vehicle_command(self, cmd: Command, now: float) -> Result:
+        v, p = self.vehicle, cmd.params
+        if cmd.command == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = p[1] == FORCE_MAGIC
+            if p[0] == 1.0:
+                return self._arm(now, force)
+            if p[0] == 0.0:
+                return v.disarm(now, force)
+            return Result.DENIED
+        if cmd.command == MAV.MAV_CMD_NAV_TAKEOFF:  # param7: altitude AMSL, ArduPilot: above home (NaN: default)
+            above = v.home[2] if v.personality.takeoff_above_home else -self.geo.alt_m
+            return v.takeoff(now, p[6] + above if math.isfinite(p[6]) else None)
+        if cmd.command == MAV.MAV_CMD_NAV_LAND:
+            return v.set_mode("land", now)
+        if cmd.command == MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return v.set_mode("rtl", now)
+        return self._set_mode(p, now)
+
     def _arm(self, now: float, force: bool) -> Result:
-        """Arm; a denial is explained in a STATUSTEXT, as PX4 does ("Arming denied: ...")."""
+        """Arm; a denial is explained in a STATUSTEXT, as PX4 ("Arming denied: ...") and ArduPilot ("PreArm: ...") do."""
         why = self.vehicle.arming_blocker(now)
         result = self.vehicle.arm(now, force)
         if result != Result.ACCEPTED:
-            self.say(f"Arming denied: {why or 'vehicle crashed'}", MAV.MAV_SEVERITY_CRITICAL)
+            self.say(
+                f"{self.vehicle.personality.arm_refusal_prefix}{why or 'vehicle crashed'}", MAV.MAV_SEVERITY_CRITICAL
+            )
         return result
 
     def _inject_failure(self, p: tuple[float, ...]) -> Result:
@@ -358,8 +383,8 @@ class VehicleEndpoint:
         if not all(math.isfinite(x) for x in p[:3]):
             return Result.DENIED
         if not int(p[0]) & MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return Result.UNSUPPORTED  # only PX4 custom modes are modelled
-        name = px4.mode_name(px4.encode_custom_mode(int(p[1]) & 0xFF, int(p[2]) & 0xFF))
+            return Result.UNSUPPORTED  # only custom modes (PX4's, ArduPilot's) are modelled
+        name = self.vehicle.personality.decode_set_mode(p[1], p[2])
         if name.startswith("unknown"):
             return Result.DENIED
         return self.vehicle.set_mode(name, now)

@@ -22,6 +22,13 @@ def _p(px4: str, default: float, lo: float, hi: float, kind: int = REAL, scale: 
     return field(default=default, metadata={"px4": px4, "min": lo, "max": hi, "type": kind, "scale": scale})
 
 
+def _ap(name: str, default: float, lo: float, hi: float, kind: int = REAL) -> Any:
+    """A parameter of the ArduPilot personality only (served, and settable, only with --autopilot ardupilot)."""
+    return field(
+        default=default, metadata={"px4": name, "min": lo, "max": hi, "type": kind, "scale": 1.0, "only": "ardupilot"}
+    )
+
+
 _DEG = math.degrees(1.0)
 
 
@@ -69,10 +76,20 @@ class Params:
     thrust_max: float = _p("MPC_THR_MAX", 1.0, 0.0, 1.0)
     yaw_gain: float = _p("MC_YAW_P", 2.8, 0.0, 5.0)
     max_yaw_rate: float = _p("MPC_YAWRAUTO_MAX", math.radians(45.0), 0.0, math.radians(360.0), scale=_DEG)
+    # ArduPilot Copter personality (`sim_bridge.personality`); ArduPilot's names where it has them
+    guided_timeout_s: float = _ap("GUID_TIMEOUT", 3.0, 0.1, 5.0)  # GUIDED stops this long after the last setpoint
+    initial_mode: int = _ap("INITIAL_MODE", 0, 0, 28, INT)  # Copter mode number entered when boot ends (STABILIZE)
+    boot_s: float = _ap("SIM_BOOT_TIME", 3.0, 0.0, 60.0)  # ours: a mode set before this is overwritten
+    ekf_gps_s: float = _ap("SIM_EKF_GPS_TIME", 10.0, 0.0, 300.0)  # ours: the EKF uses GPS (arming allowed) from here
+    autopilot: str = field(default="px4", metadata={})  # whose parameters `spec` serves: "px4" or "ardupilot"
 
     def spec(self) -> list[tuple[str, str, dict]]:
-        """(PX4 name, attribute, metadata) in a fixed order: PARAM_VALUE's param_index."""
-        return [(f.metadata["px4"], f.name, dict(f.metadata)) for f in fields(self)]
+        """(MAVLink name, attribute, metadata) in a fixed order: PARAM_VALUE's param_index; this autopilot's only."""
+        return [
+            (f.metadata["px4"], f.name, dict(f.metadata))
+            for f in fields(self)
+            if "px4" in f.metadata and f.metadata.get("only", self.autopilot) == self.autopilot
+        ]
 
     def get(self, px4_name: str) -> float | None:
         for name, attr, meta in self.spec():

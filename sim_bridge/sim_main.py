@@ -1,4 +1,5 @@
-"""`swarm-sim`: N simulated PX4 vehicles on the PX4 SITL ports, until SIGINT/SIGTERM or --duration.
+"""`swarm-sim`: N simulated PX4 (or, --autopilot ardupilot, ArduPilot Copter) vehicles on the PX4 SITL
+ports, until SIGINT/SIGTERM or --duration.
 
 `swarm-sim bench [--vehicles N]` times the simulation loop instead (`sim_bridge.bench`).
 
@@ -20,6 +21,7 @@ from companion.errors import UserError, run_cli
 from companion.link.px4 import OFFBOARD_PORT_BASE, VEHICLE_PORT_OFFSET
 from companion.scenario import DEFAULT_SCENARIO, load_scenario
 from companion.settings import validation_message
+from sim_bridge.personality import PERSONALITIES
 from sim_bridge.simulator import Simulator
 
 
@@ -51,6 +53,19 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
         help="also send every vehicle's MAVLink to this local UDP port, as PX4 SITL does to 14550 (default: off)",
     )
     p.add_argument(
+        "--autopilot",
+        choices=sorted(PERSONALITIES),
+        default="px4",
+        help="which autopilot the vehicles are: PX4 v1.16 or ArduPilot Copter 4.x (default: %(default)s)",
+    )
+    p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set a vehicle parameter before boot, e.g. SIM_BOOT_TIME=1 (ArduPilot); repeatable",
+    )
+    p.add_argument(
         "--cut-link",
         action="append",
         default=[],
@@ -74,6 +89,20 @@ def _cut_links(specs: list[str], n: int) -> list[tuple[int, float, float]]:
             raise UserError(f"--cut-link {spec}: {fix}")
         cuts.append((index, start, duration))
     return cuts
+
+
+def _param_values(specs: list[str]) -> dict[str, float]:
+    """Parse --param NAME=VALUE values; the names and ranges are checked against the vehicle's parameters."""
+    values = {}
+    for spec in specs:
+        name, sep, value = spec.partition("=")
+        try:
+            values[name.strip()] = float(value)
+        except ValueError:
+            raise UserError(f"--param {spec}: expected NAME=VALUE with a number, e.g. GUID_TIMEOUT=3") from None
+        if not sep or not name.strip():
+            raise UserError(f"--param {spec}: expected NAME=VALUE with a number, e.g. GUID_TIMEOUT=3")
+    return values
 
 
 def _main(argv: list[str] | None = None) -> int:
@@ -105,6 +134,8 @@ def _main(argv: list[str] | None = None) -> int:
         truth_log=a.truth_log,
         log=lambda text: print(f"swarm-sim: {text}", file=sys.stderr, flush=True),
         gcs_port=a.gcs_port,
+        personality=PERSONALITIES[a.autopilot],
+        param_values=_param_values(a.param),
     )
     for cut in cuts:
         sim.cut_link(*cut)

@@ -12,21 +12,32 @@ import math
 import selectors
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
 
+from companion.errors import UserError
 from companion.frames import GeoOrigin
 from companion.scenario import Scenario
 from sim_bridge.collisions import Contact, ContactDetector
 from sim_bridge.fleet import Fleet, Wind
 from sim_bridge.lidar import Lidar
 from sim_bridge.mavlink_endpoint import VehicleEndpoint
+from sim_bridge.params import Params
+from sim_bridge.personality import PX4, Personality
 from sim_bridge.truth_log import TruthLog
 from sim_bridge.vehicle import Vehicle
 
 TICK_S = 0.02
+
+
+def _params(personality: Personality, values: Mapping[str, float]) -> Params:
+    params = Params(autopilot=personality.name)
+    for name, value in values.items():
+        if (why := params.set(name, value)) is not None:
+            raise UserError(f"--param {name}={value:g}: {why} (autopilot {personality.name})")
+    return params
 
 
 class Simulator:
@@ -39,7 +50,11 @@ class Simulator:
         truth_log: str | Path | None = None,
         log: Callable[[str], None] | None = None,
         gcs_port: int | None = None,
+        personality: Personality = PX4,
+        param_values: Mapping[str, float] | None = None,
     ) -> None:
+        """`personality`: which autopilot each vehicle is; `param_values`: parameters set before boot
+        (e.g. SIM_BOOT_TIME), by MAVLink name; a refused one raises UserError."""
         self.scenario = scenario
         self.base_port = base_port
         self._truth_path = truth_log
@@ -54,7 +69,9 @@ class Simulator:
         self.vehicles: list[Vehicle] = []
         self.endpoints: list[VehicleEndpoint] = []
         for i, start in enumerate(scenario.start_positions()):
-            v = Vehicle(start, heading=heading)
+            v = Vehicle(
+                start, _params(personality, param_values or {}), heading, personality=personality, boot_time=boot
+            )
             ep = VehicleEndpoint(i, v, lidar, geo, base_port, boot, on_event=self._say_for(i + 1), gcs_port=gcs_port)
             v.on_event = ep.vehicle_event  # vehicle events: the log and a STATUSTEXT to the client
             self.vehicles.append(v)

@@ -92,7 +92,7 @@ class Telemetry:
         v = self.v
         base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV.MAV_MODE_FLAG_SAFETY_ARMED if v.armed else 0)
         status = MAV.MAV_STATE_ACTIVE if v.armed else MAV.MAV_STATE_STANDBY
-        return self.mav.heartbeat_encode(MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_PX4, base, v.custom_mode, status)
+        return self.mav.heartbeat_encode(MAV.MAV_TYPE_QUADROTOR, v.personality.autopilot, base, v.custom_mode, status)
 
     def local_position_ned(self, now: float) -> mavlink.MAVLink_message:
         p, vel = self.v.local_ned()

@@ -12,7 +12,6 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from companion.errors import UserError
-from companion.link.px4 import mode_name
 from sim_bridge.vehicle import Vehicle
 
 COLUMNS = ("t", "id", "x", "y", "z", "vx", "vy", "vz", "mode", "armed")
@@ -54,7 +53,7 @@ class TruthLog:
                     f"{vel[0]:.3f}",
                     f"{vel[1]:.3f}",
                     f"{vel[2]:.3f}",
-                    mode_name(v.custom_mode),
+                    v.mode,  # the commander's behaviour, PX4's names whatever the personality
                     int(v.armed),
                 )
             )

@@ -12,6 +12,10 @@ Mode names are the ones of `companion.link.px4`, so the encoding into
 HEARTBEAT.custom_mode has one implementation. `update(now)` runs on an explicit clock,
 so the state machine is unit-testable without real time.
 
+A `Personality` (`sim_bridge.personality`) makes the same commander an ArduPilot Copter:
+`mode` stays the behaviour (PX4's names), `autopilot_mode` is what HEARTBEAT reports,
+and a few hooks below (marked "personality") apply ArduPilot's GUIDED and boot rules.
+
 Frames: position and velocity are shared ENU; `heading` is the NED yaw (0 north,
 clockwise positive) because that is what MAVLink reports and commands.
 """
@@ -26,9 +30,9 @@ from enum import IntEnum
 import numpy as np
 
 from companion.frames import enu_to_ned
-from companion.link import px4
 from sim_bridge.battery import Battery
 from sim_bridge.params import Params
+from sim_bridge.personality import PX4, Personality
 from sim_bridge.setpoint import Target
 
 GROUND_Z = 0.0  # the ground plane of the shared frame
@@ -70,7 +74,6 @@ class BodyState:
 
 # Modes the vehicle can fly while armed (no RC, no mission: manual-style modes are refused).
 _FLYABLE = {"hold", "posctl", "altctl", "takeoff", "land", "rtl", "offboard"}
-_ARMABLE = _FLYABLE - {"land", "rtl"}  # PX4 refuses to arm in a landing mode
 _NEEDS_POSITION = {"hold", "posctl", "takeoff", "rtl", "offboard"}
 # COM_OBL_RC_ACT -> the mode offboard loss falls back to (no RC here: manual falls back to position)
 _OFFBOARD_LOSS_MODE = {0: "posctl", 1: "altctl", 2: "posctl", 3: "rtl", 4: "land", 5: "hold"}
@@ -90,13 +93,22 @@ class Vehicle:
         params: Params | None = None,
         heading: float = 0.0,
         on_event: Callable[[str], None] | None = None,
+        personality: Personality = PX4,
+        boot_time: float = 0.0,
     ) -> None:
         self.home = np.array([float(home_xy[0]), float(home_xy[1]), GROUND_Z])
         self.body = BodyState(self.home.copy(), att=np.array([0.0, 0.0, _wrap(heading)]))
-        self.params = params or Params()
+        self.params = params or Params(autopilot=personality.name)
+        self.personality = personality
         self.armed = False
         self.crashed = False
-        self.mode = "hold"
+        self.mode = "hold"  # the commander's behaviour
+        self._reported: str | None = None  # the autopilot's mode when it differs in kind (ArduPilot); None: `mode`
+        self._boot_time = boot_time
+        self._booted = not personality.boots
+        if personality.boots:
+            self._reported = personality.initial_mode(int(self.params.initial_mode))
+            self.mode = personality.behaviours[self._reported]
         self.failures: set[str] = set()  # "gps", "lidar", "motor1".."motor4"
         self.battery = Battery()
         self.on_event = on_event
@@ -140,8 +152,18 @@ class Vehicle:
         return "gps" not in self.failures
 
     @property
+    def autopilot_mode(self) -> str:
+        """The mode HEARTBEAT reports, in the personality's names (PX4: the behaviour itself)."""
+        return self._reported if self._reported is not None else self.mode
+
+    @property
     def custom_mode(self) -> int:
-        return px4.custom_mode_of(self.mode)
+        return self.personality.custom_mode_of(self.autopilot_mode)
+
+    @property
+    def guided(self) -> bool:
+        """In ArduPilot's GUIDED (personality): takeoff and velocity setpoints are taken only here."""
+        return self.personality.guided is not None and self._reported == self.personality.guided
 
     @property
     def landed_state(self) -> LandedState:
@@ -183,11 +205,19 @@ class Vehicle:
             return f"battery critical ({self.battery.remaining * 100:.0f} %)"
         return None
 
+    def ekf_uses_gps(self, now: float) -> bool:
+        """ArduPilot (personality): the EKF takes GPS only SIM_EKF_GPS_TIME after start, never before boot ends."""
+        p = self.params
+        return not self.personality.boots or now >= self._boot_time + max(p.boot_s, p.ekf_gps_s)
+
     def arming_blocker(self, now: float) -> str | None:
-        """Why arming would be refused now (PX4 says it in "Arming denied: ..."), None when it would not."""
+        """Why arming would be refused now (PX4 says it in "Arming denied: ...", ArduPilot in "PreArm: ..."),
+        None when it would not."""
         why = self.preflight_failure()
-        if why is None and self.mode not in _ARMABLE:
-            why = f"cannot arm in mode {self.mode}"
+        if why is None and not self.ekf_uses_gps(now):
+            why = "Need Position Estimate"
+        if why is None and self.autopilot_mode not in self.personality.armable:
+            why = f"cannot arm in mode {self.autopilot_mode}"
         if why is None and self.mode == "offboard" and not self.stream_ok(now):
             why = "offboard setpoints not streaming"
         return why
@@ -214,32 +244,39 @@ class Vehicle:
         return Result.ACCEPTED
 
     def set_mode(self, name: str, now: float) -> Result:
-        try:
-            px4.custom_mode_of(name)
-        except KeyError:
+        """Enter the personality's mode `name` (PX4: "hold", ...; ArduPilot: "guided", ...)."""
+        behaviour = self.personality.behaviour(name)
+        if behaviour is None:
             return Result.DENIED
-        if name == "takeoff":
+        if behaviour == "takeoff":
             return self.takeoff(now)
-        if not self.armed:  # PX4 accepts any mode change while disarmed
-            self.mode = name
-            self._enter(name)
+        reported = name if self._reported is not None else None
+        if reported is not None and reported == self._reported:
+            return Result.ACCEPTED  # ArduPilot: already in it, nothing re-initialised
+        if not self.armed:  # PX4 and ArduPilot accept any mode change while disarmed
+            self.mode, self._reported = behaviour, reported
+            self._enter(behaviour)
             return Result.ACCEPTED
-        if name not in _FLYABLE:
+        if behaviour not in _FLYABLE:
             return Result.DENIED
-        if name in _NEEDS_POSITION and not self.position_fix:
+        if behaviour in _NEEDS_POSITION and not self.position_fix:
             return Result.DENIED
-        if name == "offboard" and not self.stream_ok(now):
+        if behaviour == "offboard" and not self.stream_ok(now):
             return Result.TEMPORARILY_REJECTED
-        if name == "rtl" and self.on_ground:
+        if behaviour == "rtl" and self.on_ground:
             return Result.DENIED
-        self._switch(name)
+        self._switch(behaviour, reported=reported)
         return Result.ACCEPTED
 
     def takeoff(self, now: float, target_z: float | None = None) -> Result:
-        """MAV_CMD_NAV_TAKEOFF; target_z is shared-frame height (None/NaN: MIS_TAKEOFF_ALT above home)."""
+        """MAV_CMD_NAV_TAKEOFF; target_z is shared-frame height (None/NaN: MIS_TAKEOFF_ALT above home).
+
+        ArduPilot (personality) takes off only in GUIDED, armed and on the ground, and stays in GUIDED."""
         if target_z is None or not math.isfinite(target_z):
             target_z = self.home[2] + self.params.takeoff_alt
         if target_z < GROUND_Z + 0.3 or not self.position_fix or self.crashed:
+            return Result.DENIED
+        if self.personality.guided is not None and not (self.guided and self.armed and self.on_ground):
             return Result.DENIED
         self._takeoff_z = target_z
         self.mode = "takeoff"
@@ -247,9 +284,17 @@ class Vehicle:
         self._event(f"takeoff to z={target_z:.2f}")
         return Result.ACCEPTED
 
-    def offboard_setpoint(self, now: float, target: Target) -> None:
-        """An offboard setpoint (already decoded to ENU); it counts for the stream whatever the mode."""
+    def offboard_setpoint(self, now: float, target: Target) -> bool:
+        """An offboard setpoint (already decoded to ENU); False if ignored.
+
+        PX4 counts it for the stream whatever the mode. ArduPilot (personality) takes it only in
+        GUIDED, armed and with the takeoff complete, and flies it at once (no mode switch)."""
+        if self.personality.guided is not None:
+            if not (self.guided and self.armed and self.mode in ("hold", "offboard") and self._flown):
+                return False
+            self.mode = "offboard"
         self._sp, self._sp_t = target, now
+        return True
 
     def velocity_setpoint(self, now: float, vel_enu: np.ndarray, yaw: float | None = None) -> None:
         """Shorthand for a velocity (+ optional heading) offboard setpoint."""
@@ -286,14 +331,19 @@ class Vehicle:
             dt = max(0.0, now - self._last_update)
             self.battery.step(dt, self.body.thrust, self.armed, p.battery_drain_s, p.battery_min_pct)
         self._last_update = now
+        if not self._booted and now >= self._boot_time + self.params.boot_s:  # personality: boot ends
+            self._booted = True
+            initial = self.personality.initial_mode(int(self.params.initial_mode))
+            self._switch(self.personality.behaviours[initial], "initialised", reported=initial)
         self._failsafes(now)
         if not self.on_ground:
             self._flown = True
             self._landed_since = None
         elif self.armed and self._flown and self._descending:
             self._disarm("landed")
-            self.mode = "hold"
-            self._enter("hold")
+            if self.personality.landed_mode is not None:
+                self.mode = self.personality.landed_mode
+                self._enter(self.mode)
         self._mode_progress()
 
     def target(self) -> Target | None:
@@ -319,7 +369,12 @@ class Vehicle:
         p = self.params
         if not self.armed:
             return
-        if self.mode == "offboard" and now - self._sp_t > p.offboard_loss_s:
+        if self.mode == "offboard" and self.personality.guided is not None:  # personality: GUID_TIMEOUT
+            sp = self._sp
+            stale = sp is not None and now - self._sp_t > p.guided_timeout_s and np.all(np.isnan(sp.pos))
+            if stale and not np.all(sp.vel == 0.0):  # velocity/acceleration targets time out, positions do not
+                self._sp = Target.velocity(np.zeros(3), yaw=sp.yaw)  # stop, stay in GUIDED
+        elif self.mode == "offboard" and now - self._sp_t > p.offboard_loss_s:
             fallback = _OFFBOARD_LOSS_MODE.get(int(p.offboard_loss_action), "posctl")
             self._switch(fallback, "offboard setpoints lost")
         if not self.position_fix and self.mode in _NEEDS_POSITION and not self.on_ground:
@@ -349,11 +404,17 @@ class Vehicle:
         if self.on_event is not None:
             self.on_event(text)
 
-    def _switch(self, name: str, why: str = "") -> None:
-        if name != self.mode:
+    def _switch(self, name: str, why: str = "", reported: str | None = None) -> None:
+        """Enter behaviour `name`; with a personality of its own mode names, report `reported`
+        (None: the personality's mode for a failsafe's behaviour)."""
+        before = self.autopilot_mode
+        if self._reported is not None:
+            self._reported = reported or self.personality.failsafe_modes[name]
+        if name != self.mode or self.autopilot_mode != before:
             self.mode = name
             self._enter(name)
-            self._event(f"{why} -> {name}" if why else f"mode {name}")
+            shown = self.autopilot_mode
+            self._event(f"{why} -> {shown}" if why else f"mode {shown}")
 
     def _disarm(self, why: str) -> None:
         self.armed = False

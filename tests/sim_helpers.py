@@ -14,6 +14,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from companion.link import px4  # noqa: E402
+from companion.link.dialect import Dialect  # noqa: E402
 
 mav = mavutil.mavlink
 READY_TIMEOUT_S = 20.0
@@ -50,11 +51,14 @@ def stop_sim(proc: subprocess.Popen) -> int:
 
 
 class Client:
-    """A GCS/companion-like MAVLink 2 client for one vehicle, streaming offboard setpoints on request."""
+    """A GCS/companion-like MAVLink 2 client for one vehicle, streaming offboard setpoints on request.
 
-    def __init__(self, port: int, target_system: int = 1) -> None:
+    `dialect` decodes and sets modes and gives the setpoints' type_mask (PX4's by default)."""
+
+    def __init__(self, port: int, target_system: int = 1, dialect: Dialect = px4.DIALECT) -> None:
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=245, source_component=191)
         self.target = target_system
+        self.dialect = dialect
         self.latest: dict[str, object] = {}
         self.acks: list[object] = []
         self.setpoint: tuple[float, float, float, float] | None = None  # vn, ve, vd, yaw
@@ -78,8 +82,9 @@ class Client:
             now = time.monotonic()
             if self.setpoint is not None and now >= self._next_sp:
                 vn, ve, vd, yaw = self.setpoint
+                mask = self.dialect.velocity_type_mask
                 self.conn.mav.set_position_target_local_ned_send(
-                    0, self.target, 1, mav.MAV_FRAME_LOCAL_NED, 0x09C7, 0, 0, 0, vn, ve, vd, 0, 0, 0, yaw, 0
+                    0, self.target, 1, mav.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, vn, ve, vd, 0, 0, 0, yaw, 0
                 )
                 self._next_sp = now + 0.05
             left = end - now
@@ -109,7 +114,7 @@ class Client:
 
     def mode(self) -> str:
         hb = self.latest.get("HEARTBEAT")
-        return px4.mode_name(hb.custom_mode) if hb is not None else "none"  # type: ignore[attr-defined]
+        return self.dialect.mode_name(hb.custom_mode) if hb is not None else "none"  # type: ignore[attr-defined]
 
     def armed(self) -> bool:
         return bool(self.msg("HEARTBEAT").base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -125,7 +130,7 @@ class Client:
         return ack.result
 
     def set_mode(self, name: str) -> int:
-        return self.command(mav.MAV_CMD_DO_SET_MODE, *px4.set_mode_params(name))
+        return self.command(mav.MAV_CMD_DO_SET_MODE, *self.dialect.set_mode_params(name))
 
 
 def wait_first_heartbeat(client: Client, timeout: float = 5.0) -> None:

@@ -25,6 +25,6 @@ class Dialect:
 
 
 def dialect_named(name: str) -> Dialect:
-    from companion.link import px4
+    from companion.link import ardupilot, px4  # here, not at the top: both modules import `Dialect`
 
-    return {"px4": px4.DIALECT}[name]
+    return {"px4": px4.DIALECT, "ardupilot": ardupilot.DIALECT}[name]

@@ -1,0 +1,119 @@
+"""`swarm-sim --autopilot ardupilot`: the ArduPilot Copter rules a companion meets, over real UDP.
+
+Each test starts its own simulator process because the rules under test happen at boot.
+Boot and EKF delays are shortened with --param so the tests stay quick.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from companion.link import ardupilot
+from companion.scenario import SCENARIO_DIR
+from tests.sim_helpers import Client, mav, start_sim, stop_sim, wait_first_heartbeat
+
+BOOT_BASE = 34540
+FLIGHT_BASE = 34560
+FAILED = mav.MAV_RESULT_FAILED
+ACCEPTED = mav.MAV_RESULT_ACCEPTED
+
+
+def _ardupilot_sim(tmp_path, base: int, boot_s: float, ekf_s: float):
+    return start_sim(
+        tmp_path, SCENARIO_DIR / "open-field.toml", 1, base, "--autopilot", "ardupilot",
+        "--param", f"SIM_BOOT_TIME={boot_s}", "--param", f"SIM_EKF_GPS_TIME={ekf_s}",
+    )  # fmt: skip
+
+
+def _speed(c: Client) -> float:
+    lp = c.msg("LOCAL_POSITION_NED")
+    return math.hypot(lp.vx, lp.vy)
+
+
+@pytest.mark.timeout(30)
+def test_boot_overwrites_mode_and_prearm_waits_for_gps(tmp_path):
+    """A mode set while booting is lost to STABILIZE; arming is refused with PreArm text until the EKF has GPS."""
+    started = time.monotonic()
+    sim = _ardupilot_sim(tmp_path, BOOT_BASE, boot_s=2.0, ekf_s=5.0)
+    c = Client(BOOT_BASE, dialect=ardupilot.DIALECT)
+    try:
+        wait_first_heartbeat(c)
+        hb = c.msg("HEARTBEAT")
+        assert (hb.type, hb.autopilot) == (mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_ARDUPILOTMEGA)
+        assert hb.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and c.mode() == "stabilize"
+        assert time.monotonic() - started < 2.0, "the simulator must be up well within its boot time"
+
+        assert c.set_mode("guided") == ACCEPTED  # accepted while booting ...
+        c.wait_for("GUIDED in the heartbeat", lambda: c.mode() == "guided", 1.0)
+        c.wait_for("boot end: back to STABILIZE", lambda: c.mode() == "stabilize", 3.0)  # ... and overwritten
+        assert c.msg("HEARTBEAT").custom_mode == ardupilot.CopterMode.STABILIZE
+
+        assert c.set_mode("guided") == ACCEPTED
+        c.wait_for("GUIDED in the heartbeat", lambda: c.mode() == "guided", 1.0)
+        assert c.command(mav.MAV_CMD_NAV_TAKEOFF, *[0.0] * 6, 5.0) == FAILED  # disarmed: no takeoff
+        assert time.monotonic() - started < 4.5
+        assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == FAILED
+        text = c.msg("STATUSTEXT")
+        assert text.text.startswith("PreArm: Need Position Estimate") and text.severity == mav.MAV_SEVERITY_CRITICAL
+        assert not c.armed()
+
+        deadline = time.monotonic() + 5.0
+        while c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) != ACCEPTED:  # as the companion retries
+            assert time.monotonic() < deadline, "arming still refused after SIM_EKF_GPS_TIME"
+            c.pump(0.3)
+        assert time.monotonic() - started >= 5.0
+        c.wait_for("armed heartbeat", c.armed, 1.0)
+        assert c.mode() == "guided"
+    finally:
+        c.close()
+        stop_sim(sim)
+
+
+@pytest.mark.timeout(45)
+def test_guided_takeoff_velocity_and_timeout(tmp_path):
+    """Takeoff in GUIDED (param7 above home); setpoints ignored until it is complete; stop GUID_TIMEOUT after the last."""
+    sim = _ardupilot_sim(tmp_path, FLIGHT_BASE, boot_s=0.5, ekf_s=0.5)
+    c = Client(FLIGHT_BASE, dialect=ardupilot.DIALECT)
+    try:
+        wait_first_heartbeat(c)
+        c.pump(1.0)  # past SIM_BOOT_TIME and SIM_EKF_GPS_TIME
+        assert c.mode() == "stabilize" and not c.armed()
+        assert c.set_mode("guided") == ACCEPTED
+        c.wait_for("GUIDED", lambda: c.mode() == "guided", 1.0)
+        assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+        c.wait_for("armed", c.armed, 1.0)
+
+        assert c.command(mav.MAV_CMD_NAV_TAKEOFF, *[0.0] * 6, 4.0) == ACCEPTED  # 4 m above home
+        c.setpoint = (1.0, 0.0, 0.0, math.nan)  # north at 1 m/s, sent during the climb: ignored
+        x0 = c.msg("LOCAL_POSITION_NED").x
+        c.wait_for("4 m above home", lambda: c.msg("GLOBAL_POSITION_INT").relative_alt > 3700, 12.0)
+        assert c.mode() == "guided"
+        assert abs(c.msg("LOCAL_POSITION_NED").x - x0) < 0.3, "a velocity setpoint during the takeoff was flown"
+        c.wait_for("takeoff complete, then the velocity is flown", lambda: c.msg("LOCAL_POSITION_NED").vx > 0.9, 6.0)
+        assert abs(c.msg("GLOBAL_POSITION_INT").relative_alt / 1000.0 - 4.0) < 0.3
+
+        c.pump(1.0)
+        c.setpoint = None
+        last = time.monotonic()
+        c.pump(2.3)  # GUID_TIMEOUT (3 s) not over: still flying the last setpoint
+        assert _speed(c) > 0.8 and c.mode() == "guided"
+        c.wait_for("stopped after GUID_TIMEOUT", lambda: _speed(c) < 0.15, 4.0)
+        assert 3.0 <= time.monotonic() - last <= 5.5
+        assert c.mode() == "guided" and c.armed(), "the timeout stops the vehicle; it changes no mode"
+        z = c.msg("GLOBAL_POSITION_INT").relative_alt
+        c.pump(1.0)
+        assert _speed(c) < 0.15 and abs(c.msg("GLOBAL_POSITION_INT").relative_alt - z) < 150
+
+        assert c.set_mode("loiter") == ACCEPTED
+        c.wait_for("LOITER", lambda: c.mode() == "loiter", 1.0)
+        assert c.command(mav.MAV_CMD_NAV_LAND) == ACCEPTED
+        c.wait_for("LAND", lambda: c.mode() == "land", 1.0)
+        c.wait_for("landed and disarmed", lambda: not c.armed(), 15.0)
+        c.pump(0.5)
+        assert c.mode() == "land", "ArduPilot stays in LAND after the landing"
+    finally:
+        c.close()
+        stop_sim(sim)
