@@ -20,10 +20,12 @@ from companion.bus.wire import Health, StateMessage
 from companion.bus.zenoh_bus import SwarmBus
 from companion.control.formation import formation_depth
 from companion.control.types import Controller, ControllerSetup, Decision, Observation, controller_setup
-from companion.daemon.config import CompanionConfig
+from companion.daemon.config import CompanionConfig, load_virtual_obstacles
+from companion.daemon.failsafes import BRAKE, Action, Failsafes, SafetyLimits
 from companion.daemon.flight_log import FlightLog
 from companion.daemon.lifecycle import OFFBOARD_EXPECTED, STREAMING, TERMINAL, Phase
 from companion.frames import GeoOrigin
+from companion.geometry import polygon_edges, ray_distances
 from companion.link.factory import open_link
 from companion.link.mavlink_link import CommandResult
 from companion.link.obstacle_distance import obstacle_points
@@ -34,11 +36,26 @@ PRIME_S = 1.0  # PX4 engages offboard only after about 1 s of setpoint stream
 TAKEOFF_TOLERANCE_M = 0.3
 SCAN_MAX_AGE_S = 0.5
 RETRY_S = 1.0
+LANDED_IN_AIR = 2  # MAV_LANDED_STATE_IN_AIR
+VIRTUAL_RAYS = np.linspace(0.0, 2.0 * np.pi, 72, endpoint=False)  # as the 72 sectors of OBSTACLE_DISTANCE
 
 
 def setup_of(cfg: CompanionConfig) -> ControllerSetup:
     return controller_setup(
         cfg.drone_id, cfg.swarm.size, cfg.mission, cfg.formation, cfg.vehicle, 1.0 / cfg.controller.rate_hz
+    )
+
+
+def safety_limits(cfg: CompanionConfig) -> SafetyLimits:
+    s = cfg.safety
+    return SafetyLimits(
+        geofence=np.array(s.geofence, dtype=float) if s.geofence else None,
+        min_altitude_m=s.min_altitude_m,
+        max_altitude_m=s.max_altitude_m,
+        battery_min_pct=s.battery_min_pct,
+        on_low_battery=s.on_low_battery,
+        on_neighbours_lost=s.on_neighbours_lost,
+        controller_fail_hold_s=s.controller_fail_hold_s,
     )
 
 
@@ -56,7 +73,8 @@ class Companion:
         self.heading = math.atan2(self.setup.u_ref[1], self.setup.u_ref[0])
         self.log = FlightLog(cfg.log.dir, cfg.drone_id)
         ap = cfg.autopilot
-        self.link = open_link(ap.url, ap.dialect, ap.backend, source_system=cfg.drone_id + 1)
+        tlog = cfg.log.dir / f"drone-{cfg.drone_id}.tlog" if cfg.log.tlog else None
+        self.link = open_link(ap.url, ap.dialect, ap.backend, cfg.drone_id + 1, baud=ap.baud, tlog=tlog)
         self.dialect = self.link.dialect
         self.bus = SwarmBus(
             swarm_id=cfg.swarm.id,
@@ -65,6 +83,9 @@ class Companion:
             connect=cfg.zenoh.connect,
             multicast_scouting=cfg.zenoh.multicast_scouting,
         )
+        self.failsafes = Failsafes(safety_limits(cfg), cfg.swarm.size)
+        virtual = load_virtual_obstacles(cfg)
+        self.virtual_edges = polygon_edges(virtual) if virtual else None
         self.phase = Phase.CONNECTING
         self.phase_since = time.monotonic()
         self._commands = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mavlink-cmd")
@@ -102,10 +123,14 @@ class Companion:
         now = time.monotonic()
         mode = self.dialect.mode_name(tel.custom_mode)
         flying = self.dialect.flying_mode
-        if self.phase not in TERMINAL and self.phase != Phase.CONNECTING:
-            if now - tel.heartbeat_at > self.cfg.autopilot.heartbeat_timeout_s:
-                self._enter(Phase.LINK_LOST, "autopilot heartbeat lost: not commanding")
-                return
+        link_ok = now - tel.heartbeat_at <= self.cfg.autopilot.heartbeat_timeout_s
+        if self.phase == Phase.LINK_LOST:
+            if link_ok:
+                self._enter(Phase.WAIT_START, "autopilot link restored: flies again only on a fresh start")
+            return
+        if self.phase not in TERMINAL and self.phase != Phase.CONNECTING and not link_ok:
+            self._enter(Phase.LINK_LOST, "autopilot heartbeat lost: not commanding")
+            return
         if self.phase in OFFBOARD_EXPECTED and mode != flying:
             self._enter(Phase.OVERRIDDEN, f"vehicle left {flying} for {mode}: hands off")
             return
@@ -114,7 +139,10 @@ class Companion:
             if tel.heartbeat_at > -math.inf:
                 self._enter(Phase.WAIT_HEALTHY, f"autopilot system {self.link.target_system}")
         elif p == Phase.WAIT_HEALTHY:
-            if tel.has_position:
+            if tel.has_position and (tel.armed or tel.landed_state == LANDED_IN_AIR):
+                # e.g. this daemon restarted in flight: the vehicle is someone's (or its failsafe's) now
+                self._enter(Phase.WAIT_START, "vehicle already armed or flying: flies only on a fresh start")
+            elif tel.has_position:
                 self._enter(Phase.WAIT_START if not self.cfg.flight.autostart else Phase.ARMING)
         elif p == Phase.ARMING:
             arm_mode = self.dialect.arm_mode
@@ -169,6 +197,8 @@ class Companion:
 
     # --- the tick --------------------------------------------------------------------------
     def tick(self) -> None:
+        """read -> decide -> check failsafes -> advance the lifecycle -> send; each stage timed."""
+        t0 = time.perf_counter()
         tel = self.link.telemetry()
         now = time.time()
         if not tel.has_position:
@@ -177,6 +207,8 @@ class Companion:
         position, velocity = tel.position_enu(self.origin), tel.velocity_enu()
         scan_fresh = tel.obstacle is not None and time.monotonic() - tel.obstacle_at < SCAN_MAX_AGE_S
         points = obstacle_points(tel.obstacle, position, tel.yaw_enu) if scan_fresh else np.zeros((0, 2))
+        if self.virtual_edges is not None:
+            points = np.vstack([points, self._virtual_points(position)])
         obs = Observation(
             t=now,
             position=position,
@@ -184,18 +216,28 @@ class Companion:
             neighbours=self.bus.neighbours(time.monotonic(), self.cfg.zenoh.neighbour_timeout_s),
             obstacle_points=points,
         )
+        t1 = time.perf_counter()
         decision = self._decide(obs)
-        self._advance(tel, position, self.phase == Phase.MISSION and self._goal_reached(position, obs))
-        commanding = self.phase in STREAMING
+        t2 = time.perf_counter()
+        overran = t2 - t1 > self.setup.dt
+        action = None
         if self.phase == Phase.MISSION:
-            command = decision.velocity
-        elif commanding:  # priming: hover in place until offboard is engaged
+            ok = decision.status == "ok" and not overran
+            action = self.failsafes.check(time.monotonic(), position, tel.battery_pct, len(obs.neighbours), ok)
+        if action is not None and action.kind != BRAKE:
+            self._failsafe(action)
+        else:
+            self._advance(tel, position, self.phase == Phase.MISSION and self._goal_reached(position, obs))
+        if self.phase == Phase.MISSION:
+            command = np.zeros(3) if action is not None else decision.velocity  # a braking failsafe stops
+        elif self.phase in STREAMING:  # priming: hover in place until offboard is engaged
             command = np.zeros(3)
         else:
             command = None
         if command is not None:
             self.link.send_velocity(command, self.heading)
         self._publish(now, position, velocity, decision, tel)
+        t3 = time.perf_counter()
         self.log.write(
             "tick",
             phase=self.phase.value,
@@ -207,11 +249,31 @@ class Companion:
             ctl_mode=decision.mode,
             kappa=decision.kappa,
             status=decision.status,
+            failsafe=action.why if action is not None else None,
             solve_ms=decision.solve_time_s * 1000.0,
+            read_ms=(t1 - t0) * 1e3,
+            decide_ms=(t2 - t1) * 1e3,
+            send_ms=(t3 - t2) * 1e3,
+            deadline_misses=self.deadline_misses,
+            battery_pct=tel.battery_pct,
             neighbours=[n.drone_id for n in obs.neighbours],
             points=len(points),
             diag=decision.diagnostics,
         )
+
+    def _failsafe(self, action: Action) -> None:
+        """Ask the autopilot for the failsafe's mode, then keep hands off."""
+        self._enter(Phase.FAILSAFE, action.why + f": {action.kind}")
+        if action.kind == "land":
+            self._commands.submit(self.link.land)
+        else:
+            self._commands.submit(self.link.set_mode, self.dialect.hold_mode if action.kind == "hold" else "rtl")
+
+    def _virtual_points(self, position: np.ndarray) -> np.ndarray:
+        """What a range sensor would see of the virtual obstacles (a rehearsal passage in an open field)."""
+        d = ray_distances(position, VIRTUAL_RAYS, self.virtual_edges, self.setup.sensing_range)
+        hit = np.isfinite(d)
+        return position[:2] + d[hit, None] * np.column_stack([np.cos(VIRTUAL_RAYS[hit]), np.sin(VIRTUAL_RAYS[hit])])
 
     def _decide(self, obs: Observation) -> Decision:
         """The controller's decision; if it raises, a braking command flagged as a fallback (never no command)."""

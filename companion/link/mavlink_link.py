@@ -14,6 +14,7 @@ import os
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -24,6 +25,7 @@ from companion.errors import UserError  # noqa: E402
 from companion.frames import enu_to_ned  # noqa: E402
 from companion.link.dialect import Dialect  # noqa: E402
 from companion.link.telemetry import Telemetry  # noqa: E402
+from companion.link.tlog import TlogWriter  # noqa: E402
 
 mav = mavutil.mavlink
 
@@ -55,17 +57,26 @@ class MavlinkLink:
         source_system: int,
         dialect: Dialect,
         source_component: int = mav.MAV_COMP_ID_ONBOARD_COMPUTER,
+        baud: int | None = None,
+        tlog: Path | None = None,
     ):
         self.dialect = dialect
         try:
             self._conn = mavutil.mavlink_connection(
-                url, source_system=source_system, source_component=source_component, autoreconnect=True
+                url,
+                baud=baud or 115200,
+                source_system=source_system,
+                source_component=source_component,
+                autoreconnect=True,
             )
         except OSError as exc:
             raise UserError(
                 f"autopilot.url {url!r}: cannot open ({exc.strerror or exc}); is the port in use?"
             ) from None
         self._conn.mav.robust_parsing = True
+        self._tlog = TlogWriter(tlog) if tlog is not None else None
+        if self._tlog is not None:
+            self._conn.mav.set_send_callback(lambda msg: self._tlog.record(bytes(msg.get_msgbuf())))
         self._send_lock = threading.Lock()
         self._state_lock = threading.Lock()
         self._telemetry = Telemetry()
@@ -96,6 +107,8 @@ class MavlinkLink:
             with self._state_lock:
                 self._telemetry.malformed += 1
             return
+        if self._tlog is not None:
+            self._tlog.record(bytes(msg.get_msgbuf()))
         src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
         if kind == "HEARTBEAT":
             if src_comp != mav.MAV_COMP_ID_AUTOPILOT1 or msg.type == mav.MAV_TYPE_GCS:
@@ -124,6 +137,9 @@ class MavlinkLink:
                 t.yaw_ned = msg.yaw
             elif kind == "EXTENDED_SYS_STATE":
                 t.landed_state = msg.landed_state
+            elif kind in ("BATTERY_STATUS", "SYS_STATUS"):
+                if msg.battery_remaining >= 0:  # -1: the autopilot does not know
+                    t.battery_pct = float(msg.battery_remaining)
             elif kind == "OBSTACLE_DISTANCE":
                 t.obstacle_at, t.obstacle = time.monotonic(), msg
             elif kind == "COMMAND_ACK":
@@ -211,3 +227,5 @@ class MavlinkLink:
             self._conn.close()
         except OSError:
             pass
+        if self._tlog is not None:
+            self._tlog.close()

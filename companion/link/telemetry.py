@@ -31,6 +31,7 @@ class Telemetry:
         default_factory=lambda: np.full(3, np.nan)
     )  # autopilot's own origin: diagnostics only
     yaw_ned: float = 0.0  # rad, clockwise from north
+    battery_pct: float | None = None  # remaining charge, from BATTERY_STATUS / SYS_STATUS (None: unknown)
     obstacle_at: float = -math.inf
     obstacle: object | None = None  # the last OBSTACLE_DISTANCE message
     malformed: int = 0  # bytes from the autopilot that did not parse
