@@ -159,6 +159,8 @@ class Companion:
             elif now - self.phase_since > self.cfg.flight.takeoff_timeout_s:
                 self._enter(Phase.FAILED, "take-off did not reach the mission altitude")
                 self._commands.submit(self.link.land)
+            elif self.dialect.arm_mode is not None and mode != self.dialect.arm_mode:
+                self._command(self.link.set_mode, self.dialect.arm_mode)  # e.g. a late boot overwrite: back to GUIDED
             elif not self._takeoff_accepted:
                 target = self.origin.alt_m + self.cfg.mission.altitude
                 if (r := self._command(self.link.takeoff, target)) is not None:
@@ -205,7 +207,11 @@ class Companion:
             self._advance(tel, np.zeros(3), False)
             return
         position, velocity = tel.position_enu(self.origin), tel.velocity_enu()
-        scan_fresh = tel.obstacle is not None and time.monotonic() - tel.obstacle_at < SCAN_MAX_AGE_S
+        scan_fresh = (
+            self.cfg.obstacles.autopilot
+            and tel.obstacle is not None
+            and time.monotonic() - tel.obstacle_at < SCAN_MAX_AGE_S
+        )
         points = obstacle_points(tel.obstacle, position, tel.yaw_enu) if scan_fresh else np.zeros((0, 2))
         if self.virtual_edges is not None:
             points = np.vstack([points, self._virtual_points(position)])
