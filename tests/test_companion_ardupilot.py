@@ -29,13 +29,15 @@ def records(path: Path) -> list[dict]:
 
 
 @pytest.mark.timeout(60)
-def test_companion_flies_ardupilot_guided_to_the_goal_and_loiters(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("backend", "port"), [("pymavlink", BASE_PORT), ("mavsdk", BASE_PORT + 20)])
+def test_companion_flies_ardupilot_guided_to_the_goal_and_loiters(tmp_path: Path, backend: str, port: int) -> None:
     scenario_path = SCENARIO_DIR / "open-field.toml"
     scenario = load_scenario(scenario_path).with_drones(1)
     start_x = float(scenario.start_positions()[0][0])
-    opt = SilOptions(scenario, scenario_path, "erc", tmp_path, mavlink_base_port=BASE_PORT, zenoh_base_port=ZENOH_PORT)
+    opt = SilOptions(scenario, scenario_path, "erc", tmp_path, mavlink_base_port=port, zenoh_base_port=ZENOH_PORT)
     cfg = companion_config(opt, 0)
     cfg["autopilot"]["dialect"] = "ardupilot"
+    cfg["autopilot"]["backend"] = backend
     cfg["mission"]["goal_line"] = start_x + GOAL_PAST_START_M  # a short leg: this test is about the lifecycle
     companion = start_companion(cfg, tmp_path / "drone-0.toml")
     log = tmp_path / "logs" / "drone-0-flight.jsonl"
@@ -46,7 +48,7 @@ def test_companion_flies_ardupilot_guided_to_the_goal_and_loiters(tmp_path: Path
             assert time.monotonic() < up and companion.poll() is None, "the companion did not start"
             time.sleep(0.1)
         sim = start_sim(
-            tmp_path, scenario_path, 1, BASE_PORT, "--autopilot", "ardupilot",
+            tmp_path, scenario_path, 1, port, "--autopilot", "ardupilot",
             "--param", "SIM_BOOT_TIME=2", "--param", "SIM_EKF_GPS_TIME=5",
         )  # fmt: skip
         end = time.monotonic() + 45.0
@@ -65,7 +67,7 @@ def test_companion_flies_ardupilot_guided_to_the_goal_and_loiters(tmp_path: Path
     assert phases == ["wait_healthy", "arming", "taking_off", "priming", "entering_offboard", "mission", "at_goal",
                       "done"], phases  # fmt: skip
     refusals = [r for r in recs if r["kind"] == "command" and r["what"] == "arm"]
-    assert refusals and all(r["result"] == "MAV_RESULT_FAILED" for r in refusals), "PreArm must refuse at first"
+    assert refusals and all("FAILED" in r["result"] or "DENIED" in r["result"] for r in refusals), "PreArm refuses"
     sim_log = (tmp_path / "sim-stderr.log").read_text()
     assert "initialised -> stabilize" in sim_log, "the companion's first GUIDED must have been overwritten at boot"
     assert "PreArm: Need Position Estimate" in sim_log
