@@ -82,6 +82,8 @@ class Companion:
             listen=cfg.zenoh.listen,
             connect=cfg.zenoh.connect,
             multicast_scouting=cfg.zenoh.multicast_scouting,
+            mode=cfg.zenoh.mode,
+            multicast_interface=cfg.zenoh.multicast_interface,
         )
         self.failsafes = Failsafes(safety_limits(cfg), cfg.swarm.size)
         virtual = load_virtual_obstacles(cfg)
