@@ -66,8 +66,13 @@ def build_config(
     multicast_scouting: bool = False,
     multicast_interface: str | None = None,
     gossip: bool = True,
+    tls: tuple[str, str | None, str | None] | None = None,
 ) -> zenoh.Config:
-    """The Zenoh config for a drone's session (kept separate so it can be inspected and extended, e.g. with TLS)."""
+    """The Zenoh config for a drone's session (kept separate so it can be inspected).
+
+    `tls` = (root CA, certificate, private key) for `tls/` and `quic/` endpoints: the CA alone
+    authenticates the peers; with this drone's certificate and key it is mutual TLS (a peer
+    without a certificate from the CA cannot join)."""
     if mode not in ("peer", "client", "router"):
         raise BusConfigError(f"bus mode must be 'peer', 'client' or 'router', got {mode!r}")
     for name, eps in (("listen", listen), ("connect", connect)):
@@ -84,6 +89,14 @@ def build_config(
         if multicast_interface:
             config.insert_json5("scouting/multicast/interface", json.dumps(multicast_interface))
         config.insert_json5("scouting/gossip/enabled", json.dumps(bool(gossip)))
+        if tls is not None:
+            root_ca, cert, key = tls
+            config.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(root_ca)))
+            if cert is not None and key is not None:
+                for side in ("listen", "connect"):
+                    config.insert_json5(f"transport/link/tls/{side}_certificate", json.dumps(str(cert)))
+                    config.insert_json5(f"transport/link/tls/{side}_private_key", json.dumps(str(key)))
+                config.insert_json5("transport/link/tls/enable_mtls", "true")
     except zenoh.ZError as exc:
         raise BusConfigError(f"bus config rejected by zenoh: {_first_line(exc)}") from None
     return config
@@ -122,6 +135,7 @@ class SwarmBus:
         gossip: bool = True,
         mode: str = "peer",
         multicast_interface: str | None = None,
+        tls: tuple[str, str | None, str | None] | None = None,
         seq_reset_after: float = 1.0,
         wall_clock: Callable[[], float] = time.time,
         monotonic: Callable[[], float] = time.monotonic,
@@ -150,6 +164,7 @@ class SwarmBus:
             multicast_scouting=multicast_scouting,
             multicast_interface=multicast_interface,
             gossip=gossip,
+            tls=tls,
         )
         try:
             self._session = zenoh.open(config)

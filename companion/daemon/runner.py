@@ -46,6 +46,13 @@ def setup_of(cfg: CompanionConfig) -> ControllerSetup:
     )
 
 
+def tls_files(cfg: CompanionConfig) -> tuple[str, str | None, str | None] | None:
+    t = cfg.zenoh.tls
+    if t is None:
+        return None
+    return str(t.root_ca), (str(t.cert) if t.cert else None), (str(t.key) if t.key else None)
+
+
 def safety_limits(cfg: CompanionConfig) -> SafetyLimits:
     s = cfg.safety
     return SafetyLimits(
@@ -84,6 +91,7 @@ class Companion:
             multicast_scouting=cfg.zenoh.multicast_scouting,
             mode=cfg.zenoh.mode,
             multicast_interface=cfg.zenoh.multicast_interface,
+            tls=tls_files(cfg),
         )
         self.failsafes = Failsafes(safety_limits(cfg), cfg.swarm.size)
         virtual = load_virtual_obstacles(cfg)
