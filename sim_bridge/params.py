@@ -65,7 +65,7 @@ class Params:
     tilt_max: float = _p("MPC_TILTMAX_AIR", math.radians(45.0), math.radians(20.0), math.radians(89.0), scale=_DEG)
     pos_gain_xy: float = _p("MPC_XY_P", 0.95, 0.0, 2.0)
     pos_gain_z: float = _p("MPC_Z_P", 1.0, 0.0, 2.0)
-    vel_p_xy: float = _p("MPC_XY_VEL_P_ACC", 3.0, 1.2, 5.0)  # the bundled airframe's tuning (PX4 default 1.8)
+    vel_p_xy: float = _p("MPC_XY_VEL_P_ACC", 4.0, 1.2, 5.0)  # the bundled airframe's tuning (PX4 default 1.8)
     vel_i_xy: float = _p("MPC_XY_VEL_I_ACC", 0.4, 0.0, 60.0)
     vel_d_xy: float = _p("MPC_XY_VEL_D_ACC", 0.2, 0.0, 2.0)
     vel_p_z: float = _p("MPC_Z_VEL_P_ACC", 4.0, 2.0, 15.0)
