@@ -59,3 +59,8 @@ def enu_to_ned(v: np.ndarray) -> np.ndarray:
 
 
 ned_to_enu = enu_to_ned
+
+
+def heading_ned(yaw_enu: float) -> float:
+    """An ENU yaw (counter-clockwise from east) as MAVLink's heading (clockwise from north), in -pi..pi."""
+    return math.remainder(math.pi / 2.0 - yaw_enu, 2.0 * math.pi)

@@ -22,7 +22,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from companion.errors import UserError  # noqa: E402
-from companion.frames import enu_to_ned  # noqa: E402
+from companion.frames import enu_to_ned, heading_ned  # noqa: E402
 from companion.link.dialect import Dialect  # noqa: E402
 from companion.link.telemetry import Telemetry  # noqa: E402
 from companion.link.tlog import TlogWriter  # noqa: E402
@@ -151,14 +151,6 @@ class MavlinkLink:
         with self._state_lock:
             return copy.copy(self._telemetry)
 
-    def wait_heartbeat(self, timeout: float) -> bool:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end and not self._closing.is_set():
-            if self.telemetry().heartbeat_at > -math.inf:
-                return True
-            time.sleep(0.05)
-        return False
-
     # --- sending ---------------------------------------------------------------------
     def _send(self, fn_name: str, *args) -> None:
         with self._send_lock:
@@ -210,7 +202,7 @@ class MavlinkLink:
     def send_velocity(self, velocity_enu: np.ndarray, yaw_enu: float) -> None:
         """One offboard velocity setpoint (LOCAL_NED axes; origin-free), holding the given heading."""
         v = enu_to_ned(velocity_enu)
-        yaw_ned = math.remainder(math.pi / 2.0 - yaw_enu, 2.0 * math.pi)
+        yaw_ned = heading_ned(yaw_enu)
         boot_ms = int(time.monotonic() * 1000) & 0xFFFFFFFF
         self._send(
             "set_position_target_local_ned_send",

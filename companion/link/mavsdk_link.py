@@ -52,7 +52,7 @@ from mavsdk.plugins.telemetry import LandedState
 from mavsdk.plugins.telemetry import Telemetry as TelemetryPlugin
 
 from companion.errors import UserError
-from companion.frames import enu_to_ned
+from companion.frames import enu_to_ned, heading_ned
 from companion.link.dialect import Dialect
 from companion.link.mavlink_link import CommandResult, mav
 from companion.link.telemetry import Telemetry
@@ -273,14 +273,6 @@ class MavsdkLink:
         with self._state_lock:
             return copy.copy(self._telemetry)  # the callbacks replace arrays, never change them in place
 
-    def wait_heartbeat(self, timeout: float) -> bool:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end and not self._closing.is_set():
-            if self.telemetry().heartbeat_at > -math.inf:
-                return True
-            time.sleep(0.05)
-        return False
-
     # --- commands --------------------------------------------------------------------------
     def _call(self, command: int, fn) -> CommandResult:
         """Run one blocking MAVSDK request; every outcome is a CommandResult, nothing raises."""
@@ -362,7 +354,7 @@ class MavsdkLink:
             "coordinate_frame": mav.MAV_FRAME_LOCAL_NED, "type_mask": self.dialect.velocity_type_mask,
             "x": 0.0, "y": 0.0, "z": 0.0, "vx": float(v[0]), "vy": float(v[1]), "vz": float(v[2]),
             "afx": 0.0, "afy": 0.0, "afz": 0.0,
-            "yaw": math.remainder(math.pi / 2.0 - yaw_enu, 2.0 * math.pi), "yaw_rate": 0.0,
+            "yaw": heading_ned(yaw_enu), "yaw_rate": 0.0,
         }  # fmt: skip
         msg = MavlinkMessage("SET_POSITION_TARGET_LOCAL_NED", 0, 0, self.target_system, 1, json.dumps(fields))
         try:
