@@ -15,22 +15,34 @@ import time
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
+from pydantic import ValidationError
 
+from companion.bus.control_endpoint import DroneControl
+from companion.bus.control_messages import PLAN_COMMANDS, Command, DroneStatus, encode
 from companion.bus.wire import Health, StateMessage
 from companion.bus.zenoh_bus import SwarmBus
 from companion.control.formation import formation_depth
+from companion.control.registry import make_controller
 from companion.control.types import Controller, ControllerSetup, Decision, Observation, controller_setup
 from companion.daemon.config import CompanionConfig, load_virtual_obstacles
 from companion.daemon.failsafes import BRAKE, Action, Failsafes, SafetyLimits
 from companion.daemon.flight_log import FlightLog
-from companion.daemon.lifecycle import OFFBOARD_EXPECTED, STREAMING, TERMINAL, Phase
+from companion.daemon.lifecycle import (
+    OFFBOARD_EXPECTED,
+    OPERATOR_HANDS_OFF,
+    STREAMING,
+    TERMINAL,
+    Phase,
+    operator_verdict,
+)
 from companion.frames import GeoOrigin
 from companion.geometry import polygon_edges, ray_distances
 from companion.link.factory import open_link
 from companion.link.mavlink_link import CommandResult
 from companion.link.obstacle_distance import obstacle_points
 from companion.link.telemetry import Telemetry
-from companion.mission import MissionSpec
+from companion.mission import FormationSpec, MissionSpec
+from companion.settings import KeyProblem, validation_message
 
 PRIME_S = 1.0  # PX4 engages offboard only after about 1 s of setpoint stream
 TAKEOFF_TOLERANCE_M = 0.3
@@ -93,6 +105,7 @@ class Companion:
             multicast_interface=cfg.zenoh.multicast_interface,
             tls=tls_files(cfg),
         )
+        self.control = DroneControl(self.bus.session, cfg.swarm.id, cfg.drone_id)
         self.failsafes = Failsafes(safety_limits(cfg), cfg.swarm.size)
         virtual = load_virtual_obstacles(cfg)
         self.virtual_edges = polygon_edges(virtual) if virtual else None
@@ -103,7 +116,9 @@ class Companion:
         self._next_try = 0.0
         self._takeoff_accepted = False
         self._seq = 0
+        self.ticks = 0
         self.deadline_misses = 0
+        self._last: Decision | None = None
         self._stop = threading.Event()
         # the hold/land distance past the goal line when neighbours are not all there yet
         self._goal_margin = formation_depth(self.setup.offsets) + 2.0
@@ -188,6 +203,9 @@ class Companion:
         elif p == Phase.MISSION:
             if at_goal:
                 self._enter(Phase.AT_GOAL, f"goal line passed; {self.cfg.flight.at_goal}")
+        elif p in OPERATOR_HANDS_OFF:
+            if not tel.armed and tel.landed_state != LANDED_IN_AIR:
+                self._enter(Phase.WAIT_START, "landed and disarmed: waiting for a start")
         elif p == Phase.AT_GOAL:
             wanted = self.dialect.hold_mode if self.cfg.flight.at_goal == "hold" else "land"
             if mode == wanted:
@@ -211,10 +229,14 @@ class Companion:
     def tick(self) -> None:
         """read -> decide -> check failsafes -> advance the lifecycle -> send; each stage timed."""
         t0 = time.perf_counter()
+        self.ticks += 1
         tel = self.link.telemetry()
         now = time.time()
+        for command in self.control.take():
+            self._operator(command, tel)
         if not tel.has_position:
             self._advance(tel, np.zeros(3), False)
+            self._report(now, tel, None, None)
             return
         position, velocity = tel.position_enu(self.origin), tel.velocity_enu()
         scan_fresh = (
@@ -253,6 +275,8 @@ class Companion:
         if command is not None:
             self.link.send_velocity(command, self.heading)
         self._publish(now, position, velocity, decision, tel)
+        self._last = decision
+        self._report(now, tel, position, velocity)
         t3 = time.perf_counter()
         self.log.write(
             "tick",
@@ -280,10 +304,86 @@ class Companion:
     def _failsafe(self, action: Action) -> None:
         """Ask the autopilot for the failsafe's mode, then keep hands off."""
         self._enter(Phase.FAILSAFE, action.why + f": {action.kind}")
-        if action.kind == "land":
+        self._request(action.kind)
+
+    def _request(self, kind: str) -> None:
+        """Ask the autopilot for hold, land or RTL (on the command worker: the tick does not wait for the ACK)."""
+        if kind == "land":
             self._commands.submit(self.link.land)
         else:
-            self._commands.submit(self.link.set_mode, self.dialect.hold_mode if action.kind == "hold" else "rtl")
+            self._commands.submit(self.link.set_mode, self.dialect.hold_mode if kind == "hold" else "rtl")
+
+    # --- the operator ----------------------------------------------------------------------
+    def _operator(self, command: Command, tel: Telemetry) -> None:
+        """Act on one operator command and acknowledge it (the ack says what the drone did)."""
+        if command.cmd in PLAN_COMMANDS:
+            accepted, why = self._replan(command)
+        else:
+            verdict = operator_verdict(command.cmd, self.phase, tel.armed, tel.landed_state == LANDED_IN_AIR)
+            accepted, why = verdict.accepted, verdict.why
+            if verdict.phase is not None and verdict.phase != self.phase:
+                self._enter(verdict.phase, f"operator {command.cmd}: {why}")
+            if verdict.request is not None:
+                self._request(verdict.request)
+        self.log.write("operator", cmd=command.cmd, id=command.id, args=command.args, accepted=accepted, why=why)
+        self.control.ack(command, accepted, self.phase.value, why)
+
+    def _replan(self, command: Command) -> tuple[bool, str]:
+        """A new goal or formation: checked as a config file would be, then a fresh controller for it."""
+        cfg = self.cfg
+        try:
+            if command.cmd == "goal":
+                given = command.goal().model_dump(exclude_none=True)
+                new = cfg.model_copy(
+                    update={"mission": MissionSpec.model_validate({**cfg.mission.model_dump(), **given})}
+                )
+            else:
+                given = command.formation().model_dump(exclude_none=True)
+                base = cfg.formation.model_dump(exclude_none=True)
+                if given.get("shape", "custom") != "custom":
+                    base.pop("offsets", None)
+                new = cfg.model_copy(update={"formation": FormationSpec.model_validate({**base, **given})})
+            new._consistent()  # the file's cross-checks: altitude within the safety band, speeds, slots
+            setup = setup_of(new)
+            controller = make_controller(new.controller.name, setup, new.controller.params)
+        except ValidationError as exc:
+            return False, validation_message(command.cmd, exc)
+        except KeyProblem as exc:
+            return False, f"{exc.key}: {exc.message}"
+        except ValueError as exc:
+            return False, str(exc)
+        self.cfg, self.setup, self.controller = new, setup, controller
+        self.heading = math.atan2(setup.u_ref[1], setup.u_ref[0])
+        self._goal_margin = formation_depth(setup.offsets) + 2.0
+        return True, f"new {command.cmd}: {given}"
+
+    def _report(self, now: float, tel: Telemetry, position, velocity) -> None:
+        """The snapshot a status query gets until the next tick."""
+        last = self._last
+        heard = time.monotonic() - tel.heartbeat_at
+        status = DroneStatus(
+            swarm=self.cfg.swarm.id,
+            drone=self.cfg.drone_id,
+            t=now,
+            phase=self.phase.value,
+            mode=self.dialect.mode_name(tel.custom_mode) if math.isfinite(heard) else "",
+            armed=tel.armed,
+            controller=self.cfg.controller.name,
+            ctl_mode=last.mode if last else "formation",
+            kappa=last.kappa if last else 1.0,
+            position=tuple(position) if position is not None else None,
+            velocity=tuple(velocity) if velocity is not None else None,
+            battery_pct=tel.battery_pct,
+            autopilot_heard_s=heard if math.isfinite(heard) else None,
+            neighbours=[n.drone_id for n in self.bus.neighbours(time.monotonic(), self.cfg.zenoh.neighbour_timeout_s)],
+            deadline_misses=self.deadline_misses,
+            ticks=self.ticks,
+            bus=self.bus.counters(),
+            control=self.control.counters(),
+            mission={**self.cfg.mission.model_dump(), "direction": list(self.cfg.mission.direction)},
+            formation=self.cfg.formation.model_dump(exclude_none=True),
+        )
+        self.control.set_status(encode(status))
 
     def _virtual_points(self, position: np.ndarray) -> np.ndarray:
         """What a range sensor would see of the virtual obstacles (a rehearsal passage in an open field)."""
@@ -369,6 +469,7 @@ class Companion:
             "shutdown", phase=self.phase.value, deadline_misses=self.deadline_misses, bus=self.bus.counters()
         )
         self._commands.shutdown(wait=False, cancel_futures=True)
+        self.control.close()
         self.bus.close()
         self.link.close()
         self.log.close()

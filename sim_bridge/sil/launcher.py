@@ -2,9 +2,10 @@
 
 The launcher writes one companion config per drone (MAVLink on the PX4 SITL port of
 its vehicle, Zenoh peers on loopback with explicit endpoints), starts `swarm-sim`,
-waits for its ready line, starts the companions, and watches the ground-truth log
-until every drone is past the goal line, a collision happens, a process dies, or the
-timeout. Then it stops everything it started and scores the flight.
+waits for its ready line, starts the companions, and, as `swarm-ctl start` would, waits
+until every drone reports wait_start and starts them all at once. It then watches the
+ground-truth log until every drone is past the goal line, a collision happens, a process
+dies, or the timeout; then it stops everything it started and scores the flight.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from companion.control.registry import make_controller
 from companion.control.types import controller_setup
 from companion.errors import UserError
 from companion.link.px4 import VEHICLE_PORT_OFFSET
+from companion.operator.client import SwarmControl
 from companion.scenario import Scenario
 from sim_bridge.sil.processes import ProcessGroup
 from sim_bridge.sil.scoring import (
@@ -37,6 +39,7 @@ from sim_bridge.sil.scoring import (
 from sim_bridge.sil.truth import TruthTail, read_truth, stack_rows
 
 SIM_READY_TIMEOUT_S = 30.0
+DRONES_READY_TIMEOUT_S = 60.0  # companions connected to their autopilots and waiting for a start
 POLL_S = 0.25
 
 
@@ -65,9 +68,13 @@ def _check_port_free(kind: int, port: int, flag: str) -> None:
             ) from None
 
 
+def zenoh_endpoint(opt: SilOptions, drone_id: int) -> str:
+    return f"tcp/127.0.0.1:{opt.zenoh_base_port + drone_id}"
+
+
 def companion_config(opt: SilOptions, drone_id: int) -> dict:
     sc, n = opt.scenario, opt.scenario.swarm.drones
-    endpoint = lambda i: f"tcp/127.0.0.1:{opt.zenoh_base_port + i}"  # noqa: E731
+    endpoint = lambda i: zenoh_endpoint(opt, i)  # noqa: E731
     return {
         "drone_id": drone_id,
         "swarm": {"id": opt.swarm_id, "size": n},
@@ -82,7 +89,7 @@ def companion_config(opt: SilOptions, drone_id: int) -> dict:
         "formation": sc.formation.model_dump(exclude_none=True),
         "vehicle": sc.vehicle.model_dump(),
         "controller": {"name": opt.controller, "rate_hz": 10.0},
-        "flight": {"autostart": True, "at_goal": "hold"},
+        "flight": {"autostart": False, "at_goal": "hold"},  # the launcher starts them all at once
         "log": {"dir": str(opt.out / "logs")},
     }
 
@@ -138,6 +145,7 @@ def run_sil(opt: SilOptions) -> dict:
     make_controller(opt.controller, controller_setup(0, n, sc.mission, sc.formation, sc.vehicle, 0.1))
     procs = ProcessGroup()
     outcome = "timeout"
+    start_info: dict = {}
     for sig in (signal.SIGINT, signal.SIGTERM):  # SIGINT too: a shell's background job starts with it ignored
         signal.signal(sig, _interrupt)
     started = time.monotonic()
@@ -160,21 +168,7 @@ def run_sil(opt: SilOptions) -> dict:
                 ["--config", str(cfg_path)],
                 opt.out / "logs" / f"companion-{i}.log",
             )
-        watch = Watch(truth_path, sc)
-        deadline = started + _timeout(sc, opt.timeout_s)
-        while True:
-            reason = watch.poll()
-            if reason is not None:
-                outcome = reason
-                break
-            dead = procs.dead()
-            if dead:
-                outcome = "process exited early: " + ", ".join(f"{name} (code {code})" for name, code in dead)
-                break
-            if time.monotonic() > deadline:
-                outcome = f"timeout after {_timeout(sc, opt.timeout_s):.0f} s"
-                break
-            time.sleep(POLL_S)
+        outcome = start_swarm(opt, procs, start_info) or _watch_flight(opt, procs, truth_path)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: stop everything, still score what was flown
         outcome = "interrupted"
     finally:
@@ -185,9 +179,52 @@ def run_sil(opt: SilOptions) -> dict:
     traces = [read_controller_trace(opt.out / "logs" / f"drone-{i}-flight.jsonl") for i in range(n)]
     metrics = score(track, sc, opt.controller, traces)
     metrics["outcome"] = outcome
+    metrics["start"] = start_info
     metrics["wall_time_s"] = round(time.monotonic() - started, 1)
     (opt.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
+
+
+def _dead(procs: ProcessGroup) -> str | None:
+    dead = procs.dead()
+    return "process exited early: " + ", ".join(f"{name} (code {code})" for name, code in dead) if dead else None
+
+
+def _watch_flight(opt: SilOptions, procs: ProcessGroup, truth_path: Path) -> str:
+    """Why the flight ended: all past the goal, a collision, a dead process, or the timeout."""
+    watch = Watch(truth_path, opt.scenario)
+    limit = _timeout(opt.scenario, opt.timeout_s)
+    deadline = time.monotonic() + limit
+    while True:
+        if (reason := watch.poll() or _dead(procs)) is not None:
+            return reason
+        if time.monotonic() > deadline:
+            return f"timeout after {limit:.0f} s"
+        time.sleep(POLL_S)
+
+
+def start_swarm(opt: SilOptions, procs: ProcessGroup, info: dict) -> str | None:
+    """`swarm-ctl start` for the whole swarm once every drone waits for it; why not, or None when all accepted."""
+    n = opt.scenario.swarm.drones
+    t0 = time.monotonic()
+    with SwarmControl(opt.swarm_id, [zenoh_endpoint(opt, i) for i in range(n)]) as ctl:
+        while True:
+            statuses = ctl.status(timeout=1.0)
+            if len(statuses) == n and all(s.phase == "wait_start" for s in statuses.values()):
+                break
+            if (dead := _dead(procs)) is not None:
+                return dead
+            if time.monotonic() - t0 > DRONES_READY_TIMEOUT_S:
+                seen = {i: s.phase for i, s in statuses.items()}
+                return f"drones not ready to start within {DRONES_READY_TIMEOUT_S:.0f} s (phases: {seen})"
+            time.sleep(POLL_S)
+        info["ready_s"] = round(time.monotonic() - t0, 2)
+        t1 = time.monotonic()
+        acks = ctl.send(ctl.command("start"), set(range(n)), timeout=5.0)
+        info["acked_s"] = round(time.monotonic() - t1, 3)
+        info["acks"] = {i: {"accepted": a.accepted, "why": a.why} for i, a in acks.items()}
+    refused = [i for i in range(n) if i not in acks or not acks[i].accepted]
+    return f"start not accepted by drones {refused}" if refused else None
 
 
 def _interrupt(*_: object) -> None:

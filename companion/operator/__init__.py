@@ -1,0 +1,1 @@
+"""Operating a swarm from the ground: `swarm-ctl` and the session it uses."""
