@@ -231,3 +231,46 @@ def test_config_mistakes_are_one_line_user_errors(mesh):
         SwarmBus("bad/id", 1, [], [])
     with pytest.raises(BusConfigError):
         SwarmBus(SWARM, 1, "tcp/127.0.0.1:1", [])  # type: ignore[arg-type]  # a string, not a list
+
+
+@pytest.mark.timeout(60)
+def test_neighbours_within_range_are_the_one_hop_neighbourhood(mesh):
+    buses = mesh(BASE_PORT + 50, 3)
+    positions = {0: [0.0, 0.0, 5.0], 1: [3.0, 0.0, 9.0], 2: [30.0, 0.0, 5.0]}  # 1 is 5 m from 0 (3-D), 2 is 30 m
+    seq = [0]
+
+    def publish_round() -> None:
+        seq[0] += 1
+        for bus in buses:
+            bus.publish(_state(bus.drone_id, seq[0], positions[bus.drone_id]))
+
+    a = buses[0]
+    assert _wait(lambda: len(a.neighbours(stale_after=1.0)) == 2, 3.0, publish_round), a.counters()
+    here = np.array(positions[0])
+    ids = lambda **kw: [n.drone_id for n in a.neighbours(stale_after=1.0, around=here, **kw)]  # noqa: E731
+    assert ids() == [1, 2] and ids(within=None) == [1, 2]  # no range: every neighbour heard
+    assert ids(within=10.0) == [1] and ids(within=5.0) == [1]  # inclusive, 3-D (4 m of the 5 are vertical)
+    assert ids(within=4.9) == [] and ids(within=100.0) == [1, 2]
+    with pytest.raises(ValueError, match="around"):
+        a.neighbours(within=10.0)
+
+
+@pytest.mark.timeout(60)
+def test_session_is_exposed_and_config_file_is_the_base(tmp_path):
+    port, file_port = BASE_PORT + 47, BASE_PORT + 48
+    zid = "5a1ed0000000000000000000000000aa"
+    (tmp_path / "zenoh.json5").write_text(
+        f'// a field team\'s Zenoh settings\n{{ id: "{zid}", listen: {{ endpoints: ["{_ep(file_port)}"] }} }}\n'
+    )
+    with SwarmBus(SWARM, 0, [_ep(port)], [], config_file=tmp_path / "zenoh.json5") as bus:
+        assert isinstance(bus.session, zenoh.Session)
+        assert str(bus.session.zid()) == zid  # the file's setting reached the session
+        # our explicit listen replaced the file's: its port is free, ours is taken
+        SwarmBus(SWARM, 1, [_ep(file_port)], []).close()
+        with pytest.raises(BusConfigError):
+            SwarmBus(SWARM, 1, [_ep(port)], [])
+    (tmp_path / "bad.json5").write_text("{ mode: 'peer', listen: { endpoints: [ }\n")
+    with pytest.raises(BusConfigError) as err:
+        SwarmBus(SWARM, 0, [], [], config_file=tmp_path / "bad.json5")
+    msg = str(err.value)
+    assert "bad.json5" in msg and "line 1, column" in msg and "\n" not in msg and "cargo" not in msg

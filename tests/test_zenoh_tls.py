@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
 import time
 from pathlib import Path
 
@@ -10,31 +9,9 @@ import numpy as np
 
 from companion.bus.wire import StateMessage
 from companion.bus.zenoh_bus import SwarmBus
+from tests.tls_certs import make_pki
 
 PORTS = (38447, 38448, 38449)
-
-
-def _openssl(*args: str) -> None:
-    subprocess.run(["openssl", *args], check=True, capture_output=True)
-
-
-def _pki(d: Path, drones: int = 2) -> tuple[Path, list[tuple[Path, Path]]]:
-    """A CA and one certificate per drone for 127.0.0.1 (subjectAltName, as Zenoh verifies it)."""
-    d.mkdir(parents=True, exist_ok=True)
-    ca_key, ca = d / "ca-key.pem", d / "ca.pem"
-    _openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", "/CN=swarm-ca",
-             "-keyout", str(ca_key), "-out", str(ca))  # fmt: skip
-    made = []
-    for i in range(drones):
-        key, csr, cert, ext = d / f"d{i}-key.pem", d / f"d{i}.csr", d / f"d{i}.pem", d / f"d{i}.ext"
-        ext.write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\n")
-        _openssl(
-            "req", "-newkey", "rsa:2048", "-nodes", "-subj", f"/CN=drone-{i}", "-keyout", str(key), "-out", str(csr)
-        )
-        _openssl("x509", "-req", "-in", str(csr), "-CA", str(ca), "-CAkey", str(ca_key), "-CAcreateserial",
-                 "-days", "2", "-extfile", str(ext), "-out", str(cert))  # fmt: skip
-        made.append((cert, key))
-    return ca, made
 
 
 def _state(drone_id: int, seq: int) -> StateMessage:
@@ -43,8 +20,10 @@ def _state(drone_id: int, seq: int) -> StateMessage:
 
 
 def test_mutual_tls_admits_the_swarm_and_shuts_out_a_foreign_certificate(tmp_path: Path) -> None:
-    ca, certs = _pki(tmp_path / "swarm")
-    rogue_ca, rogue = _pki(tmp_path / "rogue", drones=1)  # a valid-looking certificate from another CA
+    ca, certs = make_pki(tmp_path / "swarm", ["drone-0", "drone-1"])
+    rogue_ca, rogue = make_pki(
+        tmp_path / "rogue", ["drone-7"], ca_name="rogue-ca"
+    )  # a valid-looking certificate from another CA
     eps = [f"tls/127.0.0.1:{p}" for p in PORTS]
     buses = [
         SwarmBus("tls-test", i, [eps[i]], [eps[1 - i]], tls=(str(ca), str(certs[i][0]), str(certs[i][1])))

@@ -15,12 +15,15 @@ from __future__ import annotations
 
 import collections
 import json
+import re
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from companion.bus import keys
@@ -50,12 +53,49 @@ class BusConfigError(UserError):
     """The bus cannot start with this configuration (bad endpoint, port in use, bad swarm id)."""
 
 
+class ZenohFileError(BusConfigError):
+    """Zenoh cannot use a Zenoh config file; `reason` is its one-line cause, for callers naming their own key."""
+
+    def __init__(self, path: str | Path, reason: str) -> None:
+        super().__init__(f"zenoh config file {path}: {reason}")
+        self.path, self.reason = str(path), reason
+
+
 @dataclass
 class _Neighbour:
     state: NeighbourState
     seq: int
     received_mono: float
     offsets: collections.deque[float] = field(default_factory=lambda: collections.deque(maxlen=_OFFSET_WINDOW))
+
+
+def read_zenoh_file(path: str | Path) -> zenoh.Config:
+    """A Zenoh JSON5 (or JSON/YAML) config file as a zenoh.Config; ZenohFileError if zenoh cannot parse it."""
+    try:
+        return zenoh.Config.from_file(str(path))
+    except zenoh.ZError as exc:
+        raise ZenohFileError(path, _first_line(exc)) from None
+
+
+def check_zenoh_file(path: str | Path) -> None:
+    """Parse `path` and open (then close) a session on it that touches no network.
+
+    Why open: zenoh checks some sections only when a session starts (an access_control policy
+    naming a missing rule parses, then fails to open), and `check-config` must catch those
+    before a flight rather than at take-off."""
+    config = read_zenoh_file(path)
+    try:
+        for key, value in (
+            ("mode", "peer"),
+            ("listen/endpoints", []),
+            ("connect/endpoints", []),
+            ("scouting/multicast/enabled", False),
+            ("scouting/gossip/enabled", False),
+        ):
+            config.insert_json5(key, json.dumps(value))
+        zenoh.open(config).close()
+    except zenoh.ZError as exc:
+        raise ZenohFileError(path, _first_line(exc)) from None
 
 
 def build_config(
@@ -66,10 +106,14 @@ def build_config(
     multicast_scouting: bool = False,
     multicast_interface: str | None = None,
     gossip: bool = True,
-    tls: tuple[str, str | None, str | None] | None = None,
+    tls: tuple[str | None, str | None, str | None] | None = None,
+    base: str | Path | None = None,
 ) -> zenoh.Config:
     """The Zenoh config for a drone's session (kept separate so it can be inspected).
 
+    `base`: a Zenoh config file the config starts from, so a team can bring any Zenoh setting
+    we do not model (access_control above all); the keys given here (mode, endpoints,
+    scouting, TLS files) are written over the file's.
     `tls` = (root CA, certificate, private key) for `tls/` and `quic/` endpoints: the CA alone
     authenticates the peers; with this drone's certificate and key it is mutual TLS (a peer
     without a certificate from the CA cannot join)."""
@@ -80,7 +124,7 @@ def build_config(
             raise BusConfigError(
                 f"bus {name} must be a list of endpoint strings like 'tcp/127.0.0.1:7447', got {eps!r}"
             )
-    config = zenoh.Config()
+    config = zenoh.Config() if base is None else read_zenoh_file(base)
     try:
         config.insert_json5("mode", json.dumps(mode))
         config.insert_json5("listen/endpoints", json.dumps(list(listen)))
@@ -91,22 +135,40 @@ def build_config(
         config.insert_json5("scouting/gossip/enabled", json.dumps(bool(gossip)))
         if tls is not None:
             root_ca, cert, key = tls
-            config.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(root_ca)))
+            if root_ca is not None:
+                config.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(root_ca)))
             if cert is not None and key is not None:
                 for side in ("listen", "connect"):
                     config.insert_json5(f"transport/link/tls/{side}_certificate", json.dumps(str(cert)))
                     config.insert_json5(f"transport/link/tls/{side}_private_key", json.dumps(str(key)))
-                config.insert_json5("transport/link/tls/enable_mtls", "true")
+                config.insert_json5("transport/link/tls/enable_mtls", json.dumps(root_ca is not None))
     except zenoh.ZError as exc:
         raise BusConfigError(f"bus config rejected by zenoh: {_first_line(exc)}") from None
     return config
 
 
+_RUST_SOURCE = re.compile(r"\s+at /\S+?\.rs:\d+\.?")
+_SERDE_MESSAGE = re.compile(
+    r'(?:msg|message): "((?:[^"\\]|\\.)*)"(?:, location: Some\(Location \{ line: (\d+), column: (\d+))?'
+)
+_PEST_LOCATION = re.compile(r"-->\s*(\d+):(\d+)")
+
+
 def _first_line(exc: BaseException) -> str:
-    """Zenoh errors carry Rust source locations ('... at /root/.cargo/...'); users need only the reason."""
-    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-    cut = text.find(" at /")
-    return text[:cut] if cut > 0 else text
+    """Zenoh's reason in one line, for users: no Rust source locations ('... at /root/.cargo/...'),
+    serde's `Message { msg: "...", location: ... }` reduced to its text and line, a JSON5 syntax
+    error's drawing reduced to its line, column and expectation."""
+    text = str(exc) or type(exc).__name__
+    if m := _SERDE_MESSAGE.search(text):
+        reason = m[1].encode().decode("unicode_escape")
+        reason = _RUST_SOURCE.sub("", reason).rstrip(".")
+        return f"{reason} (line {m[2]}, column {m[3]})" if m[2] else reason
+    if m := _PEST_LOCATION.search(text):
+        expected = [ln.strip(" =") for ln in text.splitlines() if ln.strip().startswith("= ")]
+        what = _RUST_SOURCE.sub("", expected[0]).rstrip(".") if expected else "syntax error"
+        return f"JSON5 syntax error at line {m[1]}, column {m[2]}: {what}"
+    text = _RUST_SOURCE.sub("", text)
+    return " ".join(text.split()).rstrip(".")
 
 
 class SwarmBus:
@@ -122,6 +184,8 @@ class SwarmBus:
     again): its timestamp is more than `seq_reset_after` s newer than the last accepted
     one, or we have heard nothing acceptable from it for `seq_reset_after` s. Such a
     message is accepted and counted as seq_reset.
+
+    `config_file`: a Zenoh config file the session's config starts from (see build_config).
     """
 
     def __init__(
@@ -136,6 +200,7 @@ class SwarmBus:
         mode: str = "peer",
         multicast_interface: str | None = None,
         tls: tuple[str, str | None, str | None] | None = None,
+        config_file: str | Path | None = None,
         seq_reset_after: float = 1.0,
         wall_clock: Callable[[], float] = time.time,
         monotonic: Callable[[], float] = time.monotonic,
@@ -165,6 +230,7 @@ class SwarmBus:
             multicast_interface=multicast_interface,
             gossip=gossip,
             tls=tls,
+            base=config_file,
         )
         try:
             self._session = zenoh.open(config)
@@ -196,6 +262,12 @@ class SwarmBus:
     @property
     def state_key(self) -> str:
         return self._state_key
+
+    @property
+    def session(self) -> zenoh.Session:
+        """The drone's Zenoh session, for other entities on the same link (operator control);
+        SwarmBus still owns it: it closes it in close()."""
+        return self._session
 
     def publish(self, msg: StateMessage) -> bool:
         """Send our state; False (and counted) if it was not sent.
@@ -274,11 +346,28 @@ class SwarmBus:
 
     # -- reading -----------------------------------------------------------------------------
 
-    def neighbours(self, now: float | None = None, stale_after: float = 0.5) -> tuple[NeighbourState, ...]:
-        """Neighbours heard within `stale_after` s of `now` (a time.monotonic() reading; default: now), by id."""
+    def neighbours(
+        self,
+        now: float | None = None,
+        stale_after: float = 0.5,
+        *,
+        around: np.ndarray | None = None,
+        within: float | None = None,
+    ) -> tuple[NeighbourState, ...]:
+        """Neighbours heard within `stale_after` s of `now` (a time.monotonic() reading; default: now), by id.
+
+        With `within` (metres) and `around` (this drone's ENU position), only those whose last
+        position is within that 3-D distance: the one-hop neighbourhood of a communication
+        range, as the controllers assume, although the bus may carry the whole swarm."""
         now = self._mono() if now is None else now
+        if within is not None:
+            if around is None:
+                raise ValueError("neighbours(within=...) needs around=, this drone's position")
+            centre = np.asarray(around, dtype=float).reshape(3)
         with self._lock:
             fresh = [e.state for e in self._table.values() if now - e.received_mono <= stale_after]
+        if within is not None:
+            fresh = [s for s in fresh if float(np.linalg.norm(s.position - centre)) <= within]
         return tuple(sorted(fresh, key=lambda s: s.drone_id))
 
     def clock_offsets(self) -> dict[int, float]:
