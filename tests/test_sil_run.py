@@ -31,6 +31,9 @@ def test_default_scenario_five_drones_succeeds(tmp_path: Path, controller: str |
     assert metrics["controller"] == (controller or "prc")
     assert metrics["success"] is True and metrics["collisions"] == 0
     assert metrics["min_separation_m"] >= 0.4 and metrics["min_obstacle_clearance_m"] >= 0.0
+    # started as swarm-ctl start would: once all five waited for it, every drone acknowledged it
+    assert sorted(metrics["start"]["acks"]) == ["0", "1", "2", "3", "4"]
+    assert all(a["accepted"] for a in metrics["start"]["acks"].values())
     for key in ("mean_order", "mean_speed_mps", "mean_formation_error_m", "acceleration_cost", "travel_time_s"):
         assert isinstance(metrics[key], float), key
     # the ground truth agrees: every drone really crossed x = 22, flying in offboard

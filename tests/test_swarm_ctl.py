@@ -75,6 +75,10 @@ def test_swarm_ctl_starts_holds_and_lands_a_three_drone_sil(tmp_path: Path) -> N
             bad = ctl("goal", "--altitude", "500")
             assert bad.returncode == 2 and "altitude" in bad.stderr and "Traceback" not in bad.stderr
 
+            slower = ctl("goal", "--speed", "0.8", "--goal-line", "90")
+            assert slower.returncode == 0 and f"goal: {N}/{N} accepted" in slower.stdout, slower.stdout
+            assert all(s.mission["speed"] == 0.8 and s.mission["goal_line"] == 90.0 for s in c.status().values())
+
             reshaped = ctl("formation", "--shape", "line", "--spacing", "1.5")
             assert reshaped.returncode == 0, reshaped.stdout
             assert all(s.formation["shape"] == "line" for s in c.status().values())
@@ -90,7 +94,7 @@ def test_swarm_ctl_starts_holds_and_lands_a_three_drone_sil(tmp_path: Path) -> N
             assert landed.returncode == 0 and f"land: {N}/{N} accepted" in landed.stdout, landed.stdout
             down = wait_phases(c, {"wait_start"}, 40.0)
             assert all(not s.armed and s.position[2] < 0.3 for s in down.values())
-            assert all(s.control["commands"] == 5 for s in down.values()), [s.control for s in down.values()]
+            assert all(s.control["commands"] == 6 for s in down.values()), [s.control for s in down.values()]
     finally:
         stop(*companions)
         stop(sim)
