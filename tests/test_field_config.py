@@ -50,6 +50,18 @@ def test_shipped_field_config_passes_check_config(path: Path, tmp_path: Path) ->
     assert load_config(again).model_dump() == load_config(path).model_dump()
 
 
+def test_zenoh_file_and_range_pass_check_config(tmp_path: Path) -> None:
+    """The shipped access-control file is a valid zenoh.config_file; both keys survive the resolved output."""
+    d = setk(setk(good(), "zenoh.config_file", str(FIELD / "zenoh-acl.json5")), "zenoh.neighbour_range_m", 50.0)
+    path = tmp_path / "drone.toml"
+    path.write_text(tomli_w.dumps(d))
+    proc = check_config(path)
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+    resolved = tomllib.loads(proc.stdout)["zenoh"]
+    assert resolved["config_file"] == str(FIELD / "zenoh-acl.json5") and resolved["neighbour_range_m"] == 50.0
+    assert load_config(path).zenoh.neighbour_range_m == 50.0
+
+
 def test_field_configs_are_one_swarm() -> None:
     cfgs = [load_config(p) for p in FIELD_CONFIGS]
     assert {c.swarm.id for c in cfgs} == {"field-a"} and {c.swarm.size for c in cfgs} == {5}
@@ -126,6 +138,11 @@ def with_walls(d: dict, tmp: Path, text: str) -> dict:
     return setk(d, "obstacles.virtual_file", str(tmp / "walls.toml"))
 
 
+def with_zenoh_file(d: dict, tmp: Path, text: str, name: str = "zenoh.json5") -> dict:
+    (tmp / name).write_text(text)
+    return setk(d, "zenoh.config_file", name)  # relative: to the config file, which is in tmp too
+
+
 def tls(d: dict, tmp: Path, missing: str | None = None, keys=("root_ca", "cert", "key")) -> dict:
     files = {}
     for k in keys:
@@ -180,6 +197,18 @@ MISTAKES = [
      "zenoh.multicast_interface", ["wlan0"]),
     ("missing TLS file", lambda d, t: tls(d, t, missing="cert"), "zenoh.tls.cert", ["file not found", "cert.pem"]),
     ("TLS cert without key", lambda d, t: tls(d, t, keys=("root_ca", "cert")), "zenoh.tls.key", ["mutual TLS"]),
+    ("zenoh file missing", lambda d, t: setk(d, "zenoh.config_file", "nowhere.json5"), "zenoh.config_file",
+     ["file not found", "nowhere.json5"]),
+    ("zenoh file not JSON5", lambda d, t: with_zenoh_file(d, t, "{ mode: 'peer', listen: { endpoints: [ }\n"),
+     "zenoh.config_file", ["zenoh cannot use", "zenoh.json5", "line 1, column 40"]),
+    ("zenoh ACL policy without its rule",
+     lambda d, t: with_zenoh_file(d, t, '{ access_control: { enabled: true, subjects: [{ id: "s" }], rules: [{ id: "r",'
+                                        ' permission: "allow", messages: ["put"], key_exprs: ["swarm/**"] }],'
+                                        ' policies: [{ rules: ["nope"], subjects: ["s"] }] } }'),
+     "zenoh.config_file", ["Rule 'nope'"]),
+    ("zenoh file in TOML", lambda d, t: with_zenoh_file(d, t, "mode = 'peer'\n", "zenoh.toml"), "zenoh.config_file",
+     [".json5", "not TOML"]),
+    ("neighbour range 0", lambda d, t: setk(d, "zenoh.neighbour_range_m", 0), "zenoh.neighbour_range_m", ["0"]),
     ("tls endpoint without TLS files", lambda d, t: setk(d, "zenoh.listen", ["tls/0.0.0.0:7447"]), "zenoh.tls",
      ["root_ca"]),
     ("geofence excludes the start", lambda d, t: setk(d, "safety.geofence", [[5, 5], [10, 5], [10, 10], [5, 10]]),

@@ -86,6 +86,9 @@ def run_router(
         reason = _first_line(exc)
         hint = " (is another router running on that port?)" if "in use" in reason else ""
         raise UserError(f"--listen {', '.join(listen)}: the router cannot start: {reason}{hint}") from None
+    # Zenoh's own log from here on (not before: bad input stays one line): errors by default,
+    # RUST_LOG to see more, e.g. each access-control decision (see README).
+    zenoh.init_log_from_env_or("error")
     stop = stop if stop is not None else threading.Event()
     previous = {}
     if threading.current_thread() is threading.main_thread():

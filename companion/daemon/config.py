@@ -10,8 +10,8 @@ Two levels of checks:
 - the host (`check_host`, run by `load_config`): the serial device, the TLS files and the
   virtual obstacle file exist and are usable on this computer.
 
-Relative file paths (`zenoh.tls.*`, `obstacles.virtual_file`) are relative to the config
-file; `log.dir` is relative to the working directory.
+Relative file paths (`zenoh.tls.*`, `zenoh.config_file`, `obstacles.virtual_file`) are
+relative to the config file; `log.dir` is relative to the working directory.
 """
 
 from __future__ import annotations
@@ -108,6 +108,7 @@ ConfigPath = Annotated[Path, AfterValidator(_relative_to_config)]
 LOCATOR_FORM = "PROTO/HOST:PORT with PROTO tcp, udp, tls or quic, e.g. tcp/192.168.10.11:7447"
 _LOCATOR = re.compile(rf"^(tcp|udp|tls|quic)/({_HOST}):([0-9]{{1,5}})$")
 _NIC = re.compile(r"^[A-Za-z0-9_.-]{1,15}$")
+ZENOH_FILE_SUFFIXES = (".json5", ".json", ".yaml", ".yml")  # what zenoh.Config.from_file documents
 
 
 def _locator(v: str) -> str:
@@ -152,7 +153,24 @@ class ZenohSection(Strict):
     multicast_scouting: bool = False
     multicast_interface: str | None = Field(default=None, description="NIC for scouting, e.g. wlan0 (or 'auto')")
     tls: ZenohTls | None = None
+    config_file: ConfigPath | None = Field(
+        default=None,
+        description="Zenoh's own JSON5 config (e.g. access_control) the session starts from; the keys here win",
+    )
     neighbour_timeout_s: float = Field(default=1.0, gt=0.0, le=60.0)
+    neighbour_range_m: float | None = Field(
+        default=None, gt=0.0, le=10000.0, description="only neighbours this close (3-D) count; unset: all heard"
+    )
+
+    @field_validator("config_file")
+    @classmethod
+    def _zenoh_file(cls, v: Path | None) -> Path | None:
+        if v is not None and v.suffix.lower() not in ZENOH_FILE_SUFFIXES:
+            raise ValueError(
+                f"a Zenoh config file ends in .json5 (or .json, .yaml), got {v.name!r}"
+                " (it is Zenoh's own format, not TOML)"
+            )
+        return v
 
     @field_validator("multicast_interface")
     @classmethod
@@ -393,7 +411,7 @@ def load_virtual_obstacles(cfg: CompanionConfig) -> list[np.ndarray]:
 
 
 def check_host(cfg: CompanionConfig) -> None:
-    """What the schema cannot know: the serial device, the TLS files and the virtual obstacles on this computer."""
+    """What the schema cannot know: the serial device, the TLS and Zenoh files and the virtual obstacles on this computer."""
     ap = cfg.autopilot
     if ap.is_serial:
         try:
@@ -417,6 +435,15 @@ def check_host(cfg: CompanionConfig) -> None:
             p = getattr(tls, key)
             if p is not None and not p.is_file():
                 raise UserError(f"{cfg.source}: zenoh.tls.{key}: file not found: {p}")
+    if (zfile := cfg.zenoh.config_file) is not None:
+        if not zfile.is_file():
+            raise UserError(f"{cfg.source}: zenoh.config_file: file not found: {zfile}")
+        from companion.bus.zenoh_bus import ZenohFileError, check_zenoh_file  # zenoh only when a file is named
+
+        try:
+            check_zenoh_file(zfile)
+        except ZenohFileError as exc:
+            raise UserError(f"{cfg.source}: zenoh.config_file: zenoh cannot use {zfile}: {exc.reason}") from None
     load_virtual_obstacles(cfg)
 
 
