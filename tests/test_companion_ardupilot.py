@@ -35,7 +35,7 @@ def test_companion_flies_ardupilot_guided_to_the_goal_and_loiters(tmp_path: Path
     scenario = load_scenario(scenario_path).with_drones(1)
     start_x = float(scenario.start_positions()[0][0])
     opt = SilOptions(scenario, scenario_path, "erc", tmp_path, mavlink_base_port=port, zenoh_base_port=ZENOH_PORT)
-    cfg = companion_config(opt, 0)
+    cfg = companion_config(opt, 0, autostart=True)
     cfg["autopilot"]["dialect"] = "ardupilot"
     cfg["autopilot"]["backend"] = backend
     cfg["mission"]["goal_line"] = start_x + GOAL_PAST_START_M  # a short leg: this test is about the lifecycle

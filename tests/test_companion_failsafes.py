@@ -42,7 +42,7 @@ def phases(recs: list[dict]) -> list[str]:
 
 
 def _config(opt: SilOptions, i: int, case: str) -> dict:
-    cfg = companion_config(opt, i)
+    cfg = companion_config(opt, i, autostart=True)
     cfg["controller"]["name"] = "prc" if case == "controller" else "erc"
     cfg["swarm"] = {"id": f"fs-{case.split('-')[0]}", "size": 2 if case.startswith("pair") else 1}
     cfg["drone_id"] = 1 if case == "pair-b" else 0

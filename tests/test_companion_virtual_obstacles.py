@@ -33,7 +33,7 @@ def test_virtual_walls_are_flown_around_in_an_empty_world(tmp_path: Path) -> Non
     empty.write_text(text[: text.index("[[obstacles]]")].replace("drones = 5", "drones = 1"))
     assert not load_scenario(empty).obstacles
     opt = SilOptions(passage, empty, "prc", tmp_path, mavlink_base_port=BASE, zenoh_base_port=ZENOH)
-    cfg = companion_config(opt, 0)
+    cfg = companion_config(opt, 0, autostart=True)
     cfg["obstacles"] = {"autopilot": False, "virtual_file": str(WALLS)}
     sim = start_sim(tmp_path, empty, 1, BASE, "--truth-log", str(tmp_path / "truth.csv"))
     companion = start_companion(cfg, tmp_path / "drone-0.toml")

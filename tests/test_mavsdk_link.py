@@ -58,7 +58,7 @@ def fly(tmp_path: Path, base: int, zenoh: int):
     scenario = load_scenario(SCENARIO).with_drones(1)
     opt = SilOptions(scenario, SCENARIO, "erc", tmp_path, mavlink_base_port=base, zenoh_base_port=zenoh)
     sim = start_sim(tmp_path, SCENARIO, 1, base, "--truth-log", str(tmp_path / "truth.csv"))
-    cfg = companion_config(opt, 0)
+    cfg = companion_config(opt, 0, autostart=True)
     cfg["autopilot"]["backend"] = "mavsdk"
     companion = start_companion(cfg, tmp_path / "drone-0.toml")
     return sim, companion, tmp_path / "logs" / "drone-0-flight.jsonl"

@@ -208,7 +208,7 @@ class ControllerSection(Strict):
 
 
 class FlightSection(Strict):
-    autostart: bool = True
+    autostart: bool = Field(default=False, description="arm and fly at once, without waiting for a start")
     at_goal: Literal["hold", "land"] = "hold"
     takeoff_timeout_s: float = Field(default=30.0, gt=0.0)
 

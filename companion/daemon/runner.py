@@ -104,6 +104,7 @@ class Companion:
             mode=cfg.zenoh.mode,
             multicast_interface=cfg.zenoh.multicast_interface,
             tls=tls_files(cfg),
+            config_file=cfg.zenoh.config_file,
         )
         self.control = DroneControl(self.bus.session, cfg.swarm.id, cfg.drone_id)
         self.failsafes = Failsafes(safety_limits(cfg), cfg.swarm.size)
@@ -251,7 +252,12 @@ class Companion:
             t=now,
             position=position,
             velocity=velocity,
-            neighbours=self.bus.neighbours(time.monotonic(), self.cfg.zenoh.neighbour_timeout_s),
+            neighbours=self.bus.neighbours(
+                time.monotonic(),
+                self.cfg.zenoh.neighbour_timeout_s,
+                around=position,
+                within=self.cfg.zenoh.neighbour_range_m,
+            ),
             obstacle_points=points,
         )
         t1 = time.perf_counter()

@@ -72,7 +72,8 @@ def zenoh_endpoint(opt: SilOptions, drone_id: int) -> str:
     return f"tcp/127.0.0.1:{opt.zenoh_base_port + drone_id}"
 
 
-def companion_config(opt: SilOptions, drone_id: int) -> dict:
+def companion_config(opt: SilOptions, drone_id: int, *, autostart: bool = False) -> dict:
+    """Drone `drone_id`'s config; without `autostart` it waits for a start (the launcher sends one to all)."""
     sc, n = opt.scenario, opt.scenario.swarm.drones
     endpoint = lambda i: zenoh_endpoint(opt, i)  # noqa: E731
     return {
@@ -89,7 +90,7 @@ def companion_config(opt: SilOptions, drone_id: int) -> dict:
         "formation": sc.formation.model_dump(exclude_none=True),
         "vehicle": sc.vehicle.model_dump(),
         "controller": {"name": opt.controller, "rate_hz": 10.0},
-        "flight": {"autostart": False, "at_goal": "hold"},  # the launcher starts them all at once
+        "flight": {"autostart": autostart, "at_goal": "hold"},
         "log": {"dir": str(opt.out / "logs")},
     }
 
