@@ -99,3 +99,21 @@ def test_swarm_ctl_starts_holds_and_lands_a_three_drone_sil(tmp_path: Path) -> N
         stop(*companions)
         stop(sim)
     assert all(p.returncode == 0 for p in companions), [p.stderr.read() for p in companions if p.stderr]
+
+
+@pytest.mark.parametrize(
+    ("args", "code", "needle"),
+    [
+        (["status", "--connect", "tcp/127.0.0.1:notaport"], 2, "not a Zenoh locator"),
+        (["start", "--swarm", "a/b"], 2, "swarm"),
+        (["start", "--drones", "x,1"], 2, "drone ids"),
+        (["formation", "--spacing", "-2"], 2, "spacing"),
+        (["hold", "--tls-cert", "c.pem"], 2, "--tls-ca"),
+        (["status", "--connect", "tcp/127.0.0.1:9", "--timeout", "0.5"], 1, "no drone of swarm 'sil' via"),
+    ],
+)
+def test_swarm_ctl_mistakes_get_one_line(args: list[str], code: int, needle: str) -> None:
+    proc = subprocess.run([sys.executable, "-m", "companion.operator.cli", *args], capture_output=True, text=True)
+    assert proc.returncode == code, proc.stdout + proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]  # argparse's mistakes come after its usage lines
+    assert needle in last and "Traceback" not in proc.stderr

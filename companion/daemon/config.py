@@ -111,7 +111,8 @@ _NIC = re.compile(r"^[A-Za-z0-9_.-]{1,15}$")
 ZENOH_FILE_SUFFIXES = (".json5", ".json", ".yaml", ".yml")  # what zenoh.Config.from_file documents
 
 
-def _locator(v: str) -> str:
+def check_locator(v: str) -> str:
+    """`v` if it is an endpoint Zenoh can use; a ValueError showing the form if not (Zenoh itself retries bad ones quietly)."""
     m = _LOCATOR.match(v)
     if not m:
         raise ValueError(f"not a Zenoh locator (allowed: {LOCATOR_FORM})")
@@ -120,7 +121,7 @@ def _locator(v: str) -> str:
     return v
 
 
-Locator = Annotated[str, AfterValidator(_locator)]
+Locator = Annotated[str, AfterValidator(check_locator)]
 
 
 class ZenohTls(Strict):

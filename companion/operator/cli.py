@@ -24,6 +24,15 @@ from companion.operator.table import ack_table, status_table
 SIL_ENDPOINT = "tcp/127.0.0.1:17447"
 
 
+def _endpoint(text: str) -> str:
+    from companion.daemon.config import check_locator
+
+    try:
+        return check_locator(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: {exc}") from None
+
+
 def _drones(text: str) -> list[int]:
     try:
         ids = sorted({int(x) for x in text.split(",") if x.strip()})
@@ -41,6 +50,7 @@ def _parser() -> argparse.ArgumentParser:
     bus.add_argument(
         "--connect",
         action="append",
+        type=_endpoint,
         metavar="EP",
         help=f"a drone's or router's Zenoh endpoint, repeatable (default: {SIL_ENDPOINT}, swarm-sil's drone 0)",
     )
