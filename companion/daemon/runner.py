@@ -90,26 +90,35 @@ class Companion:
         self.setup = setup_of(cfg)
         self.controller = controller
         self.heading = math.atan2(self.setup.u_ref[1], self.setup.u_ref[0])
+        virtual = load_virtual_obstacles(cfg)
+        self.virtual_edges = polygon_edges(virtual) if virtual else None
         self.log = FlightLog(cfg.log.dir, cfg.drone_id)
         ap = cfg.autopilot
         tlog = cfg.log.dir / f"drone-{cfg.drone_id}.tlog" if cfg.log.tlog else None
         self.link = open_link(ap.url, ap.dialect, ap.backend, cfg.drone_id + 1, baud=ap.baud, tlog=tlog)
         self.dialect = self.link.dialect
-        self.bus = SwarmBus(
-            swarm_id=cfg.swarm.id,
-            drone_id=cfg.drone_id,
-            listen=cfg.zenoh.listen,
-            connect=cfg.zenoh.connect,
-            multicast_scouting=cfg.zenoh.multicast_scouting,
-            mode=cfg.zenoh.mode,
-            multicast_interface=cfg.zenoh.multicast_interface,
-            tls=tls_files(cfg),
-            config_file=cfg.zenoh.config_file,
-        )
-        self.control = DroneControl(self.bus.session, cfg.swarm.id, cfg.drone_id)
+        try:  # an open Zenoh session keeps the process from exiting: close what was opened if a later part fails
+            self.bus = SwarmBus(
+                swarm_id=cfg.swarm.id,
+                drone_id=cfg.drone_id,
+                listen=cfg.zenoh.listen,
+                connect=cfg.zenoh.connect,
+                multicast_scouting=cfg.zenoh.multicast_scouting,
+                mode=cfg.zenoh.mode,
+                multicast_interface=cfg.zenoh.multicast_interface,
+                tls=tls_files(cfg),
+                config_file=cfg.zenoh.config_file,
+            )
+            try:
+                self.control = DroneControl(self.bus.session, cfg.swarm.id, cfg.drone_id)
+            except BaseException:
+                self.bus.close()
+                raise
+        except BaseException:
+            self.link.close()
+            self.log.close()
+            raise
         self.failsafes = Failsafes(safety_limits(cfg), cfg.swarm.size)
-        virtual = load_virtual_obstacles(cfg)
-        self.virtual_edges = polygon_edges(virtual) if virtual else None
         self.phase = Phase.CONNECTING
         self.phase_since = time.monotonic()
         self._commands = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mavlink-cmd")
