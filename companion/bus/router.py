@@ -21,7 +21,7 @@ from pathlib import Path
 
 import zenoh
 
-from companion.bus.zenoh_bus import BusConfigError, ZenohFileError, _first_line, build_config, check_zenoh_file
+from companion.bus.zenoh_bus import BusConfigError, ZenohFileError, build_config, check_zenoh_file, zenoh_reason
 from companion.errors import UserError, run_cli
 
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
@@ -41,7 +41,7 @@ def check_listen(listen: Sequence[str]) -> None:
             zenoh.Config().insert_json5("listen/endpoints", json.dumps([ep]))
         except zenoh.ZError as exc:
             raise UserError(
-                f"--listen {ep}: not a Zenoh endpoint ({_first_line(exc).removesuffix(' (line 1, column 1)')});"
+                f"--listen {ep}: not a Zenoh endpoint ({zenoh_reason(exc).removesuffix(' (line 1, column 1)')});"
                 f" e.g. {DEFAULT_LISTEN}"
             ) from None
 
@@ -83,7 +83,7 @@ def run_router(
     try:
         session = zenoh.open(config)
     except zenoh.ZError as exc:
-        reason = _first_line(exc)
+        reason = zenoh_reason(exc)
         hint = " (is another router running on that port?)" if "in use" in reason else ""
         raise UserError(f"--listen {', '.join(listen)}: the router cannot start: {reason}{hint}") from None
     # Zenoh's own log from here on (not before: bad input stays one line): errors by default,

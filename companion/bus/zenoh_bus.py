@@ -74,7 +74,7 @@ def read_zenoh_file(path: str | Path) -> zenoh.Config:
     try:
         return zenoh.Config.from_file(str(path))
     except zenoh.ZError as exc:
-        raise ZenohFileError(path, _first_line(exc)) from None
+        raise ZenohFileError(path, zenoh_reason(exc)) from None
 
 
 def check_zenoh_file(path: str | Path) -> None:
@@ -95,7 +95,7 @@ def check_zenoh_file(path: str | Path) -> None:
             config.insert_json5(key, json.dumps(value))
         zenoh.open(config).close()
     except zenoh.ZError as exc:
-        raise ZenohFileError(path, _first_line(exc)) from None
+        raise ZenohFileError(path, zenoh_reason(exc)) from None
 
 
 def build_config(
@@ -143,7 +143,7 @@ def build_config(
                     config.insert_json5(f"transport/link/tls/{side}_private_key", json.dumps(str(key)))
                 config.insert_json5("transport/link/tls/enable_mtls", json.dumps(root_ca is not None))
     except zenoh.ZError as exc:
-        raise BusConfigError(f"bus config rejected by zenoh: {_first_line(exc)}") from None
+        raise BusConfigError(f"bus config rejected by zenoh: {zenoh_reason(exc)}") from None
     return config
 
 
@@ -154,7 +154,7 @@ _SERDE_MESSAGE = re.compile(
 _PEST_LOCATION = re.compile(r"-->\s*(\d+):(\d+)")
 
 
-def _first_line(exc: BaseException) -> str:
+def zenoh_reason(exc: BaseException) -> str:
     """Zenoh's reason in one line, for users: no Rust source locations ('... at /root/.cargo/...'),
     serde's `Message { msg: "...", location: ... }` reduced to its text and line, a JSON5 syntax
     error's drawing reduced to its line, column and expectation."""
@@ -236,7 +236,7 @@ class SwarmBus:
             self._session = zenoh.open(config)
         except zenoh.ZError as exc:
             raise BusConfigError(
-                f"bus could not open a zenoh session (listen={list(listen)}, connect={list(connect)}): {_first_line(exc)}"
+                f"bus could not open a zenoh session (listen={list(listen)}, connect={list(connect)}): {zenoh_reason(exc)}"
             ) from None
         try:
             # State is latest-value-wins: drop rather than block the tick under congestion, and send

@@ -24,7 +24,7 @@ from companion.bus.control_messages import (
     encode,
     new_command,
 )
-from companion.bus.zenoh_bus import BusConfigError, _first_line, build_config
+from companion.bus.zenoh_bus import BusConfigError, build_config, zenoh_reason
 
 
 class SwarmControl:
@@ -48,7 +48,9 @@ class SwarmControl:
         try:
             self._session = zenoh.open(config)
         except zenoh.ZError as exc:
-            raise BusConfigError(f"cannot open a zenoh session (connect={list(connect)}): {_first_line(exc)}") from None
+            raise BusConfigError(
+                f"cannot open a zenoh session (connect={list(connect)}): {zenoh_reason(exc)}"
+            ) from None
         self._cond = threading.Condition()
         self._acks: dict[str, dict[int, Ack]] = {}
         self._heard: dict[int, float] = {}
