@@ -33,7 +33,7 @@ STALE = 0.5  # stale_after, s
 # bound is taken from just before the last publish() and latency only moves the vanish
 # poll within the same tick window.
 TOLERANCE = 0.010
-REJECTIONS = ("malformed", "foreign_version", "oversized", "own_echo", "key_mismatch", "duplicate_or_old")
+REJECTIONS = ("malformed", "foreign_version", "oversized", "own_echo", "key_mismatch", "duplicate_or_old", "stale")
 
 
 class _RecordingBus(SwarmBus):

@@ -201,6 +201,26 @@ def test_duplicate_and_old_seq_are_dropped_and_restart_is_accepted(mesh):
 
 
 @pytest.mark.timeout(60)
+def test_a_message_held_up_on_the_way_is_dropped_as_stale(mesh):
+    a, b = mesh(BASE_PORT + 55, 2, late_after=0.5)
+    seq = [0]
+
+    def publish_b(position, delay: float = 0.0) -> None:
+        seq[0] += 1
+        b.publish(_state(1, seq[0], position, t=time.time() - delay))
+
+    assert _wait(lambda: len(a.neighbours(stale_after=1.0)) == 1, 3.0, lambda: publish_b([1.0, 0.0, 0.0]))
+    time.sleep(0.2)  # the warm-up's last messages are in
+    c0 = a.counters()
+    publish_b([9.0, 9.0, 9.0], delay=2.0)  # stamped 2 s ago: it spent that long on the way
+    assert _wait(lambda: a.counters()["stale"] == c0["stale"] + 1, 2.0), a.counters()
+    np.testing.assert_allclose(a.neighbours(stale_after=1.0)[0].position, [1.0, 0.0, 0.0])
+    publish_b([2.0, 0.0, 0.0])  # on time again: accepted
+    assert _wait(lambda: a.counters()["accepted"] == c0["accepted"] + 1, 2.0), a.counters()
+    np.testing.assert_allclose(a.neighbours(stale_after=1.0)[0].position, [2.0, 0.0, 0.0])
+
+
+@pytest.mark.timeout(60)
 def test_close_is_idempotent_and_publish_after_close_is_refused(mesh):
     (bus,) = mesh(BASE_PORT + 40, 1)
     with bus:

@@ -42,7 +42,7 @@ from companion.bus.zenoh_bus import SwarmBus
 SWARM = "bench"
 _SEQ_AT = struct.Struct("<I")  # wire v1: seq at byte 4 (see WIRE_FORMAT.md)
 _ID_AT = struct.Struct("<H")  # wire v1: drone_id at byte 16
-REJECTIONS = ("malformed", "foreign_version", "oversized", "own_echo", "key_mismatch", "duplicate_or_old")
+REJECTIONS = ("malformed", "foreign_version", "oversized", "own_echo", "key_mismatch", "duplicate_or_old", "stale")
 
 
 class TimedBus(SwarmBus):

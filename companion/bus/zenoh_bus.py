@@ -39,6 +39,7 @@ COUNTER_NAMES = (
     "own_echo",  # a remote payload carrying our own drone id: a second drone configured with our id, or a replay
     "key_mismatch",  # payload drone id differs from the id in its key: misconfigured or spoofing peer
     "duplicate_or_old",  # seq <= last accepted from that id
+    "stale",  # arrived more than late_after s later than that drone's quickest recent message
     "seq_reset",  # accepted although seq went back: the sender restarted (see SwarmBus docstring)
     "internal_error",  # a bug in our callback, caught so Zenoh's thread survives
     "published",
@@ -185,6 +186,13 @@ class SwarmBus:
     one, or we have heard nothing acceptable from it for `seq_reset_after` s. Such a
     message is accepted and counted as seq_reset.
 
+    Lateness rule: a message that arrives more than `late_after` s later than that drone's
+    quickest recent message (its receive time minus its stamp, against the minimum over the
+    last samples) is dropped as stale: it was held up on the way (a congested mesh, a
+    buffering link) and says where the drone was, not where it is. Its lateness still enters
+    the window, so a sender whose clock stepped back is accepted again once the window has
+    moved on (32 messages).
+
     `config_file`: a Zenoh config file the session's config starts from (see build_config).
     """
 
@@ -202,6 +210,7 @@ class SwarmBus:
         tls: tuple[str, str | None, str | None] | None = None,
         config_file: str | Path | None = None,
         seq_reset_after: float = 1.0,
+        late_after: float = 1.0,
         wall_clock: Callable[[], float] = time.time,
         monotonic: Callable[[], float] = time.monotonic,
     ) -> None:
@@ -215,6 +224,7 @@ class SwarmBus:
         self.swarm_id = swarm_id
         self.drone_id = int(drone_id)
         self._seq_reset_after = float(seq_reset_after)
+        self._late_after = float(late_after)
         self._wall = wall_clock
         self._mono = monotonic
         self._lock = threading.Lock()
@@ -331,13 +341,18 @@ class SwarmBus:
                     self._counters["duplicate_or_old"] += 1
                     return
                 self._counters["seq_reset"] += 1
+            lateness = received_wall - msg.t
+            if entry is not None and entry.offsets and lateness - min(entry.offsets) > self._late_after:
+                entry.offsets.append(lateness)
+                self._counters["stale"] += 1
+                return
             state = msg.to_neighbour()
             if entry is None:
                 entry = _Neighbour(state=state, seq=msg.seq, received_mono=received_mono)
                 self._table[msg.drone_id] = entry
             else:
                 entry.state, entry.seq, entry.received_mono = state, msg.seq, received_mono
-            entry.offsets.append(received_wall - msg.t)
+            entry.offsets.append(lateness)
             self._counters["accepted"] += 1
 
     def _count(self, name: str) -> None:

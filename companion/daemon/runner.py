@@ -108,6 +108,7 @@ class Companion:
                 multicast_interface=cfg.zenoh.multicast_interface,
                 tls=tls_files(cfg),
                 config_file=cfg.zenoh.config_file,
+                late_after=cfg.zenoh.neighbour_timeout_s,
             )
             try:
                 self.control = DroneControl(self.bus.session, cfg.swarm.id, cfg.drone_id)

@@ -6,7 +6,7 @@ from rich.table import Table
 
 from companion.bus.control_messages import Ack, DroneStatus
 
-_DROPS = ("malformed", "foreign_version", "oversized", "own_echo", "key_mismatch", "internal_error")
+_DROPS = ("malformed", "foreign_version", "oversized", "own_echo", "key_mismatch", "stale", "internal_error")
 
 
 def _age(seconds: float | None) -> str:
