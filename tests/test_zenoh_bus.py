@@ -221,6 +221,28 @@ def test_a_message_held_up_on_the_way_is_dropped_as_stale(mesh):
 
 
 @pytest.mark.timeout(60)
+def test_peers_without_endpoints_find_each_other_by_multicast_scouting_on_a_named_interface():
+    """The field-mesh mode: nobody lists anybody; Zenoh's scouting on the mesh NIC (here: lo) joins them."""
+    buses = [
+        SwarmBus(SWARM, i, [_ep(BASE_PORT + 60 + i)], [], multicast_scouting=True, multicast_interface="lo")
+        for i in range(2)
+    ]
+    try:
+        seq = [0]
+
+        def publish() -> None:
+            seq[0] += 1
+            for i, bus in enumerate(buses):
+                bus.publish(_state(i, seq[0], [float(i), 0.0, 0.0]))
+
+        assert _wait(lambda: all(len(b.neighbours(stale_after=1.0)) == 1 for b in buses), 10.0, publish)
+        assert [n.drone_id for n in buses[0].neighbours(stale_after=1.0)] == [1]
+    finally:
+        for bus in buses:
+            bus.close()
+
+
+@pytest.mark.timeout(60)
 def test_close_is_idempotent_and_publish_after_close_is_refused(mesh):
     (bus,) = mesh(BASE_PORT + 40, 1)
     with bus:
