@@ -41,7 +41,7 @@ def test_commands_acks_and_status_round_trip() -> None:
     ack = Ack(swarm=SWARM, id=cmd.id, drone=2, cmd="goal", accepted=False, phase="mission", why="x")
     assert decode_ack(encode(ack)) == ack
     status = DroneStatus(
-        swarm=SWARM, drone=1, t=1.0, phase="wait_start", mode="hold", armed=False, controller="prc",
+        swarm=SWARM, drone=1, size=3, t=1.0, phase="wait_start", mode="hold", armed=False, controller="prc",
         ctl_mode="formation", kappa=1.0, position=None, velocity=(0.0, 0.0, 0.0), battery_pct=None,
         autopilot_heard_s=0.1, neighbours=[0, 2], deadline_misses=0, ticks=5, bus={"accepted": 3}, control={},
         mission={"speed": 1.0}, formation={"shape": "v"},

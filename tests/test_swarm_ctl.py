@@ -60,7 +60,7 @@ def test_swarm_ctl_starts_holds_and_lands_a_three_drone_sil(tmp_path: Path) -> N
 
             status = ctl("status", "--once")
             assert status.returncode == 0, status.stderr
-            assert "wait_start" in status.stdout and f"{N} drone(s)" in status.stdout
+            assert "wait_start" in status.stdout and f"{N}/{N} drone(s)" in status.stdout
 
             started = ctl("start")
             assert started.returncode == 0, started.stdout + started.stderr

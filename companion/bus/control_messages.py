@@ -104,6 +104,7 @@ class DroneStatus(_Message):
     v: Literal[1] = CONTROL_VERSION
     swarm: str
     drone: int
+    size: int  # the swarm's size (drone ids are 0..size-1): lets the operator notice a drone that does not answer
     t: float  # wall clock of the snapshot, Unix s
     phase: str
     mode: str  # the autopilot's flight mode

@@ -380,6 +380,7 @@ class Companion:
         status = DroneStatus(
             swarm=self.cfg.swarm.id,
             drone=self.cfg.drone_id,
+            size=self.cfg.swarm.size,
             t=now,
             phase=self.phase.value,
             mode=self.dialect.mode_name(tel.custom_mode) if math.isfinite(heard) else "",

@@ -149,14 +149,19 @@ def _args_of(args: argparse.Namespace) -> dict:
 def command(
     ctl: SwarmControl, name: str, drones: list[int] | None, args: dict, timeout: float
 ) -> dict[int, Ack | None]:
-    """Send one command to `drones` (None: every drone answering status); each drone's ack, None if it gave none."""
+    """Send one command to `drones` (None: the whole swarm, as its drones report its size); each drone's ack,
+    None for a drone that gave none."""
     try:
         cmd = ctl.command(name, drones, args)
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    expect = set(drones) if drones is not None else set(ctl.status(timeout=min(timeout, 2.0)))
-    if not expect:
-        return {}
+    if drones is not None:
+        expect = set(drones)
+    else:
+        statuses = ctl.status(timeout=min(timeout, 2.0))
+        if not statuses:
+            return {}
+        expect = set(statuses) | set(range(max(s.size for s in statuses.values())))
     acks = ctl.send(cmd, expect, timeout=timeout)
     return {i: acks.get(i) for i in sorted(expect | set(acks))}
 

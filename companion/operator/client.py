@@ -81,19 +81,30 @@ class SwarmControl:
                 self._heard[drone] = time.monotonic()
 
     def status(self, timeout: float = 1.0) -> dict[int, DroneStatus]:
-        """Every drone that answers a status query within `timeout` s, by drone id."""
+        """Every drone that answers a status query within `timeout` s, by drone id.
+
+        Queries again until every drone of the swarm (ids below the size they report) has
+        answered or the time is up: a fresh session reaches the drones it was not told about
+        only once Zenoh's gossip has connected it to them, a moment after it opened."""
         out: dict[int, DroneStatus] = {}
-        for reply in self._session.get(keys.all_status_key(self.swarm_id), timeout=timeout):
-            if reply.ok is None:
-                continue
-            try:
-                status = decode_status(reply.ok.payload.to_bytes())
-            except ControlError:
-                self.dropped += 1
-                continue
-            if keys.drone_id_from_key(str(reply.ok.key_expr), "status") == status.drone:
-                out[status.drone] = status
-        return dict(sorted(out.items()))
+        end = time.monotonic() + timeout
+        while True:
+            for reply in self._session.get(
+                keys.all_status_key(self.swarm_id), timeout=max(0.05, end - time.monotonic())
+            ):
+                if reply.ok is None:
+                    continue
+                try:
+                    status = decode_status(reply.ok.payload.to_bytes())
+                except ControlError:
+                    self.dropped += 1
+                    continue
+                if keys.drone_id_from_key(str(reply.ok.key_expr), "status") == status.drone:
+                    out[status.drone] = status
+            size = max((s.size for s in out.values()), default=None)
+            if (size is not None and set(range(size)) <= set(out)) or time.monotonic() >= end:
+                return dict(sorted(out.items()))
+            time.sleep(0.1)
 
     def state_ages(self) -> dict[int, float]:
         """Seconds since each drone's state was last heard by this session."""

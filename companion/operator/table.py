@@ -14,10 +14,11 @@ def _age(seconds: float | None) -> str:
 
 
 def status_table(statuses: dict[int, DroneStatus], heard: dict[int, float]) -> Table:
-    """One row per drone. `heard`: seconds since this operator session last heard each drone's state."""
-    t = Table(
-        title=f"swarm {next(iter(statuses.values())).swarm!r}: {len(statuses)} drone(s)" if statuses else "no drones"
-    )
+    """One row per drone of the swarm, answering or not. `heard`: seconds since this session last heard each
+    drone's state."""
+    size = max((s.size for s in statuses.values()), default=0)
+    title = f"swarm {next(iter(statuses.values())).swarm!r}: {len(statuses)}/{size} drone(s)" if statuses else ""
+    t = Table(title=title or "no drones")
     for col in ("drone", "phase", "mode", "armed", "κ", "ctl", "position (ENU, m)", "battery", "autopilot",
                 "state heard", "nbrs", "misses", "bus drops"):  # fmt: skip
         t.add_column(col, justify="right" if col in ("drone", "κ", "nbrs", "misses", "bus drops") else "left")
@@ -29,6 +30,8 @@ def status_table(statuses: dict[int, DroneStatus], heard: dict[int, float]) -> T
             str(i), s.phase, s.mode or "—", "yes" if s.armed else "no", f"{s.kappa:.2f}", s.ctl_mode, pos, battery,
             _age(s.autopilot_heard_s), _age(heard.get(i)), str(len(s.neighbours)), str(s.deadline_misses), str(drops),
         )  # fmt: skip
+    for i in sorted(set(range(size)) - set(statuses)):
+        t.add_row(str(i), "NO ANSWER", *["—"] * 7, _age(heard.get(i)), "—", "—", "—")
     return t
 
 
