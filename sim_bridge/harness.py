@@ -44,7 +44,7 @@ PLANT_TAU = 0.3  # s, velocity tracking time constant of the lagged plant
 PLANT_MAX_ACCEL_XY = 3.0  # m/s^2
 PLANT_MAX_ACCEL_Z = 4.0
 OPEN_FIELD_SETTLE_S = 10.0  # form-up time from the random start skipped by open_field_formation_error
-OPEN_FIELD_REFORM_S = 5.0  # re-forming time skipped after the swarm leaves single file
+OPEN_FIELD_REFORM_S = 4.0  # re-forming time skipped after the swarm leaves single file (the close-up estimate below)
 
 
 def with_seed(scenario: Scenario, seed: int) -> Scenario:

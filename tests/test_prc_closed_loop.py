@@ -5,7 +5,7 @@
     every drone past the goal line, mean formation error < 0.15 m over the open-field
     segments (`Flight.open_field_formation_error`: every drone in formation with kappa 1
     and no width estimate, skipping the first 10 s of form-up from the random start and
-    the first 5 s of re-forming after the swarm left single file), over at least 1 s.
+    the first 4 s of re-forming after the swarm left single file), over at least 1 s.
 (b) passage 1: kappa 1 in the open, shrinking through the narrowing, single file in the
     1 m part (x 10..15; all 5 tailgating at once, lateral spread under 2r, ordered along
     u_ref with gaps over 2r), the full formation again after it.

@@ -277,9 +277,13 @@ class PrcController:
         leader = -1
         if len(ids):
             if mode == "formation":
-                ok = (ids >= 0) & (ids < len(self.offsets))
-                c = formation_reference(s.drone_id, np.zeros((len(ids), 2)), ids, self.offsets, self.u_ref, kappa)
-                if c is not None and ok.any():
+                # the formation is the drones flying it: one still in single file is not waited for (it
+                # follows its leader's speed, so a formation waiting for it would hold the whole file)
+                ok = (ids >= 0) & (ids < len(self.offsets)) & ~tail
+                c = formation_reference(
+                    s.drone_id, np.zeros((int(ok.sum()), 2)), ids[ok], self.offsets, self.u_ref, kappa
+                )
+                if c is not None:
                     ref = nbr[ok, 1:].mean(axis=0) + c
                     has_ref = 1.0
             else:
