@@ -1,10 +1,15 @@
 """`swarm-sil`: run a whole swarm in software-in-the-loop and score the flight.
 
     swarm-sil run [SCENARIO] [--drones N] [--controller NAME] [--out DIR]
+    swarm-sil eval [--scenarios NAME,...] [--controllers NAME,...] [--seeds 1-10] [--plant lagged] [--out DIR]
 
 SCENARIO is a scenario file or the name of a bundled one (configs/scenarios/);
 with no arguments the default scenario is flown by its 5 drones. Exit code 0 on a
 successful flight, 1 on a failed one, 2 on bad input.
+
+`eval` flies a scenario x controller x seed grid in-process (sim_bridge.evaluate) and
+prints the thesis' Table 4.1 columns per cell. It is a measurement: exit code 0 when the
+grid ran, whatever the flights' success; 2 on bad input.
 """
 
 from __future__ import annotations
@@ -44,6 +49,16 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     run.add_argument("--timeout", type=float, default=None, help="seconds before giving up (default: the scenario's)")
     run.add_argument("--mavlink-base-port", type=int, default=14540, help="vehicle i uses UDP base+i (PX4 SITL: 14540)")
     run.add_argument("--zenoh-base-port", type=int, default=17447, help="drone i's Zenoh peer listens on TCP base+i")
+    ev = sub.add_parser("eval", help="score a scenario x controller x seed grid in-process (fast, lockstep)")
+    ev.add_argument(
+        "--scenarios", default=None, help="comma-separated files or bundled names (default: thesis-passage-1,2)"
+    )
+    ev.add_argument("--controllers", default=None, help=f"comma-separated, of {', '.join(CONTROLLERS)} (default: all)")
+    ev.add_argument("--seeds", default="1-10", help="swarm seeds: 1-10, 1,4,7 or 3 (default 1-10)")
+    ev.add_argument("--plant", default="lagged", help="ideal (velocity = command) or lagged (default: tau 0.3 s)")
+    ev.add_argument("--out", type=Path, default=None, help="output directory (default runs/eval-<time>)")
+    ev.add_argument("--workers", type=int, default=None, help="processes (default: min(2, cpus))")
+    ev.add_argument("--time-limit", type=float, default=None, help="simulated s per flight (default: the scenario's)")
     return ap.parse_args(argv)
 
 
@@ -66,6 +81,10 @@ def _summary(m: dict, out: Path) -> str:
 
 def _main(argv: list[str] | None = None) -> int:
     args = _parse(argv)
+    if args.command == "eval":
+        from sim_bridge.evaluate import main as evaluate
+
+        return evaluate(args)
     path = resolve_scenario(args.scenario)
     scenario = load_scenario(path)
     if args.drones is not None:

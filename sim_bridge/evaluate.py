@@ -1,0 +1,398 @@
+"""`swarm-sil eval`: scenario x controller x seed grids in-process, scored like the SIL, as a table.
+
+The thesis' Table 4.1 columns (success rate, mean order, mean speed, mean formation
+error, acceleration cost) plus worst separation and clearance, travel time and solve
+time, per (scenario, controller) cell. Every flight is `sim_bridge.harness.fly` (the
+same controllers by registry name, the same scenario files, lockstep, faster than real
+time) and `Flight.metrics()` (the SIL's scoring), so a cell here and a `swarm-sil run`
+disagree only by the plant and the transport.
+
+Plants (`PLANTS`): "ideal" is the harness' double integrator with tau = 0 (velocity =
+command), "lagged" its first-order lag (`harness.PLANT_TAU`, bounded acceleration). A
+plant is a function (scenario, controller, seed, time_limit) -> `FlightRow`; a
+"jsbsim" plant (the simulator's JSBSim vehicle and PX4-like loop, `sim_bridge.fleet`,
+as `tests/flight_rig.py` flies it) plugs in there.
+
+Outputs in OUT: `flights.csv` (one row per flight, written as flights finish so an
+interrupted grid keeps them, rewritten in grid order at the end), `table.csv` and
+`table.md` (one row per cell). Cell values, each recomputable from flights.csv:
+success k/n; means over flights of order, speed, formation error and acceleration
+cost (flights where the metric is defined); travel time mean over successful flights;
+min separation and clearance the worst flight's; solve p50 the median of the flights'
+p50, p99 the worst flight's p99.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from companion.control.registry import make_controller
+from companion.errors import UserError
+from companion.scenario import Scenario, load_scenario
+from sim_bridge.harness import PLANT_TAU, _single_thread, fly, setups_for
+
+DEFAULT_SCENARIOS = ("thesis-passage-1", "thesis-passage-2")
+DEFAULT_SEEDS = "1-10"
+DEFAULT_PLANT = "lagged"
+
+METRIC_KEYS = (
+    "success",
+    "reached_goal",
+    "collisions",
+    "min_separation_m",
+    "min_obstacle_clearance_m",
+    "mean_order",
+    "mean_speed_mps",
+    "mean_formation_error_m",
+    "acceleration_cost",
+    "travel_time_s",
+)
+FLIGHT_COLUMNS = ("scenario", "controller", "plant", "seed", *METRIC_KEYS, "solve_ms_p50", "solve_ms_p99", "wall_s")
+MEAN_KEYS = ("mean_order", "mean_speed_mps", "mean_formation_error_m", "acceleration_cost")
+CELL_COLUMNS = (
+    "scenario",
+    "controller",
+    "plant",
+    "flights",
+    "successes",
+    "success_rate",
+    *MEAN_KEYS,
+    "min_separation_m",
+    "min_obstacle_clearance_m",
+    "travel_time_s",
+    "solve_ms_p50",
+    "solve_ms_p99",
+)
+# Markdown header per cell column, and its number format
+MD_COLUMNS = {
+    "scenario": ("scenario", "{}"),
+    "controller": ("controller", "{}"),
+    "plant": ("plant", "{}"),
+    "success": ("success", "{}"),
+    "mean_order": ("order", "{:.3f}"),
+    "mean_speed_mps": ("speed [m/s]", "{:.3f}"),
+    "mean_formation_error_m": ("formation err [m]", "{:.3f}"),
+    "acceleration_cost": ("accel cost", "{:.1f}"),
+    "min_separation_m": ("min sep [m]", "{:.3f}"),
+    "min_obstacle_clearance_m": ("min clearance [m]", "{:.3f}"),
+    "travel_time_s": ("travel [s]", "{:.1f}"),
+    "solve_ms_p50": ("solve p50 [ms]", "{:.2f}"),
+    "solve_ms_p99": ("solve p99 [ms]", "{:.2f}"),
+}
+
+
+@dataclass(frozen=True)
+class FlightRow:
+    """One flight's flights.csv row: small, so pool workers return it instead of the whole Flight."""
+
+    scenario: str
+    controller: str
+    plant: str
+    seed: int
+    metrics: dict  # METRIC_KEYS from the SIL's scoring; None where undefined
+    solve_ms_p50: float
+    solve_ms_p99: float
+    wall_s: float
+
+    def as_dict(self) -> dict:
+        return {
+            "scenario": self.scenario,
+            "controller": self.controller,
+            "plant": self.plant,
+            "seed": self.seed,
+            **{k: self.metrics.get(k) for k in METRIC_KEYS},
+            "solve_ms_p50": self.solve_ms_p50,
+            "solve_ms_p99": self.solve_ms_p99,
+            "wall_s": self.wall_s,
+        }
+
+
+def _point_mass(tau: float) -> Callable[..., FlightRow]:
+    def plant(scenario: Scenario, controller: str, seed: int, time_limit: float | None, name: str) -> FlightRow:
+        t0 = time.perf_counter()
+        f = fly(scenario, controller, seed=seed, tau=tau, time_limit=time_limit)
+        m = f.metrics()
+        solve_ms = f.solve_times * 1e3
+        return FlightRow(
+            scenario.name,
+            controller,
+            name,
+            seed,
+            {k: m.get(k) for k in METRIC_KEYS},
+            float(np.percentile(solve_ms, 50)),
+            float(np.percentile(solve_ms, 99)),
+            time.perf_counter() - t0,
+        )
+
+    return plant
+
+
+# name -> flight function; "jsbsim" (sim_bridge.fleet's vehicles, stepped in lockstep) goes here
+PLANTS: dict[str, Callable[..., FlightRow]] = {
+    "ideal": _point_mass(0.0),
+    "lagged": _point_mass(PLANT_TAU),
+}
+
+
+@dataclass(frozen=True)
+class Job:
+    scenario: Scenario
+    controller: str
+    plant: str
+    seed: int
+    time_limit: float | None = None
+
+
+def run_job(job: Job) -> FlightRow:
+    return PLANTS[job.plant](job.scenario, job.controller, job.seed, job.time_limit, job.plant)
+
+
+def run_grid(jobs: list[Job], workers: int, on_row: Callable[[FlightRow], None] | None = None) -> list[FlightRow]:
+    """Every job's row, in job order; `on_row` sees each as it finishes (completion order).
+
+    One spawn pool for the whole grid (spawn for the same reason as `harness.fly_many`):
+    cells of different lengths keep both workers busy until the last flight.
+    """
+    done: dict[int, FlightRow] = {}
+
+    def take(i: int, row: FlightRow) -> None:
+        done[i] = row
+        if on_row is not None:
+            on_row(row)
+
+    if workers <= 1 or len(jobs) <= 1:
+        for i, job in enumerate(jobs):
+            take(i, run_job(job))
+    else:
+        with get_context("spawn").Pool(min(workers, len(jobs)), initializer=_single_thread) as pool:
+            for i, row in pool.imap_unordered(_indexed, list(enumerate(jobs)), chunksize=1):
+                take(i, row)
+    return [done[i] for i in range(len(jobs))]
+
+
+def _indexed(item: tuple[int, Job]) -> tuple[int, FlightRow]:
+    return item[0], run_job(item[1])
+
+
+# -- aggregation -------------------------------------------------------------------------------
+
+
+def _num(v) -> float | None:
+    """A finite float from a metric or a CSV cell ('' and None are missing)."""
+    if v is None or v == "" or isinstance(v, bool):
+        return None
+    x = float(v)
+    return x if math.isfinite(x) else None
+
+
+def _truthy(v) -> bool:
+    return v is True or str(v).lower() == "true"
+
+
+def _mean(values) -> float | None:
+    vals = [x for x in map(_num, values) if x is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def _worst(values, fn=min) -> float | None:
+    vals = [x for x in map(_num, values) if x is not None]
+    return float(fn(vals)) if vals else None
+
+
+def aggregate(rows: list[dict]) -> list[dict]:
+    """One cell per (scenario, controller, plant), in first-seen order, from flights.csv-style rows."""
+    cells: dict[tuple, list[dict]] = {}
+    for r in rows:
+        cells.setdefault((r["scenario"], r["controller"], r["plant"]), []).append(r)
+    out = []
+    for (scenario, controller, plant), rs in cells.items():
+        ok = [r for r in rs if _truthy(r["success"])]
+        p50s = [x for x in (_num(r["solve_ms_p50"]) for r in rs) if x is not None]
+        out.append(
+            {
+                "scenario": scenario,
+                "controller": controller,
+                "plant": plant,
+                "flights": len(rs),
+                "successes": len(ok),
+                "success_rate": len(ok) / len(rs),
+                **{k: _mean(r[k] for r in rs) for k in MEAN_KEYS},
+                "min_separation_m": _worst(r["min_separation_m"] for r in rs),
+                "min_obstacle_clearance_m": _worst(r["min_obstacle_clearance_m"] for r in rs),
+                "travel_time_s": _mean(r["travel_time_s"] for r in ok),
+                "solve_ms_p50": float(np.median(p50s)) if p50s else None,
+                "solve_ms_p99": _worst((r["solve_ms_p99"] for r in rs), max),
+            }
+        )
+    return out
+
+
+def markdown(cells: list[dict]) -> str:
+    """The cells as a Markdown table; '-' where a value is undefined (no walls, no successful flight)."""
+
+    def cell(c: dict, key: str) -> str:
+        if key == "success":
+            return f"{c['successes']}/{c['flights']}"
+        v = c[key]
+        return "-" if v is None else MD_COLUMNS[key][1].format(v)
+
+    head = [h for h, _ in MD_COLUMNS.values()]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    lines += ["| " + " | ".join(cell(c, k) for k in MD_COLUMNS) + " |" for c in cells]
+    return "\n".join(lines)
+
+
+def _csv_value(v) -> str:
+    return "" if v is None else repr(v) if isinstance(v, float) else str(v)  # repr: floats round-trip
+
+
+def write_csv(path: Path, columns: tuple[str, ...], rows: list[dict]) -> None:
+    with path.open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(columns)
+        w.writerows([[_csv_value(r.get(c)) for c in columns] for r in rows])
+
+
+def read_csv(path: Path) -> list[dict]:
+    with path.open(newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+# -- command line (parsed in sim_bridge.sil.cli) -------------------------------------------------
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'1-10', '1,4,7', '3' or a mix; ascending ranges of non-negative integers, no repeats."""
+    fix = f"--seeds {text!r}: expected seeds like 1-10, 1,4,7 or 3 (non-negative, ranges ascending)"
+    seeds: list[int] = []
+    for part in text.split(","):
+        lo, dash, hi = part.strip().partition("-")
+        if not lo.strip().isdigit() or (dash and not hi.strip().isdigit()):
+            raise UserError(fix)
+        a, b = int(lo), int(hi) if dash else int(lo)
+        if b < a:
+            raise UserError(fix)
+        seeds.extend(range(a, b + 1))
+    if len(set(seeds)) != len(seeds):
+        raise UserError(f"--seeds {text!r}: a seed is listed twice")
+    return seeds
+
+
+def _names(text: str) -> list[str]:
+    return [s.strip() for s in text.split(",") if s.strip()]
+
+
+def resolve(args) -> tuple[list[Scenario], list[str], list[int], str]:
+    """Scenarios, controllers, seeds and plant from the eval flags; UserError names the bad flag."""
+    from companion.control.registry import CONTROLLERS
+    from sim_bridge.sil.cli import resolve_scenario
+
+    names = _names(args.scenarios) if args.scenarios is not None else list(DEFAULT_SCENARIOS)
+    if not names:
+        raise UserError("--scenarios: give at least one scenario file or bundled name")
+    scenarios = []
+    for name in names:
+        try:
+            scenarios.append(load_scenario(resolve_scenario(name)))
+        except UserError as exc:
+            raise UserError(f"--scenarios: {exc}") from None
+    controllers = _names(args.controllers) if args.controllers is not None else list(CONTROLLERS)
+    if not controllers:
+        raise UserError(f"--controllers: give at least one of {', '.join(CONTROLLERS)}")
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise UserError(f"--controllers {c!r}: unknown; choose from {', '.join(CONTROLLERS)}")
+    if args.plant not in PLANTS:
+        raise UserError(f"--plant {args.plant!r}: unknown; choose one of {', '.join(PLANTS)}")
+    if args.workers is not None and args.workers < 1:
+        raise UserError(f"--workers {args.workers}: must be at least 1")
+    if args.time_limit is not None and not args.time_limit > 0.0:
+        raise UserError(f"--time-limit {args.time_limit}: must be positive (simulated seconds)")
+    return scenarios, controllers, parse_seeds(args.seeds), args.plant
+
+
+def _progress(i: int, total: int, row: FlightRow) -> str:
+    m = row.metrics
+
+    def f(key: str, fmt: str) -> str:
+        return "-" if m.get(key) is None else fmt.format(m[key])
+
+    outcome = "ok  " if m["success"] else "FAIL"
+    return (
+        f"[{i:>{len(str(total))}}/{total}] {outcome} {row.scenario} {row.controller} seed {row.seed}: "
+        f"travel {f('travel_time_s', '{:.1f}')} s, min sep {f('min_separation_m', '{:.2f}')} m, "
+        f"clearance {f('min_obstacle_clearance_m', '{:.2f}')} m, solve p50 {row.solve_ms_p50:.2f} ms "
+        f"({row.wall_s:.1f} s)"
+    )
+
+
+def main(args) -> int:
+    """Run the grid, write OUT/{flights,table}.csv and table.md, print the table. 0 when it ran."""
+    scenarios, controllers, seeds, plant = resolve(args)
+    out = args.out or Path("runs") / f"eval-{time.strftime('%Y%m%d-%H%M%S')}"
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [Job(s, c, plant, seed, args.time_limit) for s in scenarios for c in controllers for seed in seeds]
+    workers = args.workers or min(2, os.cpu_count() or 1)
+    print(
+        f"swarm-sil eval: {len(scenarios)} scenario(s) x {len(controllers)} controller(s) x {len(seeds)} seed(s)"
+        f" = {len(jobs)} flights, plant {plant}, {workers} worker(s); output in {out}",
+        file=sys.stderr,
+        flush=True,
+    )
+    t0 = time.perf_counter()
+    # one controller per cell here first, as `swarm-sil run` does: a compiled PRC solver is then in
+    # the cache before the workers start, instead of both compiling it at once
+    for s in scenarios:
+        for c in controllers:
+            make_controller(c, setups_for(s)[0])
+    live = (out / "flights.csv").open("w", newline="", encoding="utf-8")
+    writer = csv.writer(live)
+    writer.writerow(FLIGHT_COLUMNS)
+    finished = 0
+
+    def on_row(row: FlightRow) -> None:
+        nonlocal finished
+        finished += 1
+        d = row.as_dict()
+        writer.writerow([_csv_value(d[c]) for c in FLIGHT_COLUMNS])
+        live.flush()
+        print(_progress(finished, len(jobs), row), file=sys.stderr, flush=True)
+
+    try:
+        rows = [r.as_dict() for r in run_grid(jobs, workers, on_row)]
+    finally:
+        live.close()
+    write_csv(out / "flights.csv", FLIGHT_COLUMNS, rows)  # grid order
+    cells = aggregate(rows)
+    write_csv(out / "table.csv", CELL_COLUMNS, cells)
+    table = markdown(cells)
+    (out / "table.md").write_text(table + "\n", encoding="utf-8")
+    (out / "grid.json").write_text(
+        json.dumps(
+            {
+                "scenarios": [s.name for s in scenarios],
+                "controllers": controllers,
+                "seeds": seeds,
+                "plant": plant,
+                "time_limit_s": args.time_limit,
+                "wall_s": time.perf_counter() - t0,
+            },
+            indent=2,
+        )
+        + "\n",
+        encoding="utf-8",
+    )
+    print(table, flush=True)
+    print(f"{len(jobs)} flights in {time.perf_counter() - t0:.1f} s; {out}", file=sys.stderr, flush=True)
+    return 0
