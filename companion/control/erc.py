@@ -38,19 +38,25 @@ Altitude is held with a bounded P term; yaw is not an output (DESIGN.md section 
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
 from pydantic import Field
 
+from companion.control.behaviours import (
+    bounded_command,
+    clip_norm,
+    closest_approach,
+    obstacle_contacts,
+    read_neighbours,
+    read_points,
+    repulsion,
+)
 from companion.control.formation import formation_width
 from companion.control.reconfiguration import Reconfiguration, ReconfigurationTuning
 from companion.control.references import formation_reference, leader_index, tailgating_reference
 from companion.control.types import ControllerSetup, Decision, Observation, checked_geometry
-from companion.control.width import cluster_labels, estimate_width
-
-_MIN_DIST = 0.05  # m: repulsion is evaluated no closer than this, so it stays finite
+from companion.control.width import estimate_width
 
 
 class ErcParams(ReconfigurationTuning):
@@ -74,64 +80,6 @@ class ErcParams(ReconfigurationTuning):
     horizon_dt: float = Field(default=0.1, gt=0.0, description="predicted trajectory step, s")
 
 
-def _closest_approach(rel: np.ndarray, rel_vel: np.ndarray, horizon: float) -> np.ndarray:
-    """(k, 2) away-vectors at the closest approach within `horizon` s, moving at rel_vel (constant).
-
-    rel = p_i - q (from the item to the drone), rel_vel = d(rel)/dt. Approaching an
-    item pushes as if already at the closest point ahead: the damping a lagging
-    autopilot needs. Moving past or away pushes as now. A path through the item keeps
-    the current direction, so the push never turns around.
-    """
-    if len(rel) == 0:
-        return rel
-    vv = (rel_vel * rel_vel).sum(axis=1)
-    tau = np.clip(-(rel * rel_vel).sum(axis=1) / np.maximum(vv, 1e-12), 0.0, horizon)
-    out = rel + tau[:, None] * rel_vel
-    through = np.hypot(out[:, 0], out[:, 1]) < 1e-6
-    out[through] = rel[through] / np.maximum(np.hypot(rel[through, 0], rel[through, 1]), 1e-9)[:, None] * 1e-6
-    return out
-
-
-def _repulsion(rel: np.ndarray, alert: float, strength: float) -> np.ndarray:
-    """Sum of c (1/d - 1/r_a)/d^2 along rel/d over the (k, 2) away-vectors rel closer than r_a."""
-    if len(rel) == 0 or strength == 0.0:
-        return np.zeros(2)
-    d = np.hypot(rel[:, 0], rel[:, 1])
-    near = d < alert
-    if not near.any():
-        return np.zeros(2)
-    rel, d = rel[near], d[near]
-    unit = rel / np.maximum(d, 1e-9)[:, None]
-    dc = np.maximum(d, _MIN_DIST)
-    mag = strength * (1.0 / dc - 1.0 / alert) / dc**2
-    return (mag[:, None] * unit).sum(axis=0)
-
-
-def _obstacle_contacts(points: np.ndarray, away: np.ndarray, eps: float, band: float) -> np.ndarray:
-    """One away-vector per obstacle: `away` (k, 2) are the per-point away-vectors of `points` (k, 2).
-
-    Points are grouped single-linkage at eps (DBSCAN, min_samples 1, so a lone return
-    still counts). The contact is the mean of the group's vectors within `band` of its
-    shortest: on a wall that is the perpendicular foot. The bare nearest return hops
-    between beams under range noise, swinging the push by tens of degrees.
-    """
-    if len(points) <= 1:
-        return away
-    labels = cluster_labels(points, eps, 1)
-    d = np.hypot(away[:, 0], away[:, 1])
-    out = []
-    for lab in np.unique(labels):
-        members = labels == lab
-        dm = d[members]
-        out.append(away[members][dm <= dm.min() + band].mean(axis=0))
-    return np.array(out)
-
-
-def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
-    n = float(np.hypot(*v))
-    return v * (limit / n) if n > limit else v
-
-
 class ErcController:
     """One drone's ERC. State across ticks: the mode filter and the last command."""
 
@@ -151,42 +99,6 @@ class ErcController:
         self.reconf = Reconfiguration(r, formation_width(offsets), p.reconfig_params())
         self._last_t: float | None = None
 
-    # -- inputs ------------------------------------------------------------------------------
-    def _neighbours(self, obs: Observation, lead: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
-        """Neighbours' (m, 2) positions at obs.t and at obs.t + lead, (m, 2) velocities, (m,) ids; how many were dropped."""
-        now, ahead, vel, ids, dropped = [], [], [], [], 0
-        for nb in obs.neighbours:
-            if nb.drone_id == self.setup.drone_id:
-                continue
-            try:
-                with np.errstate(all="ignore"):  # inf * 0 in a garbage state: dropped just below
-                    q = np.asarray(nb.position_at(obs.t), dtype=float).reshape(3)
-                    q_lead = np.asarray(nb.position_at(obs.t + lead), dtype=float).reshape(3)
-                w = np.asarray(nb.velocity, dtype=float).reshape(3)
-            except (ValueError, TypeError, IndexError):
-                dropped += 1
-                continue
-            if not (np.all(np.isfinite(q)) and np.all(np.isfinite(q_lead)) and np.all(np.isfinite(w))):
-                dropped += 1
-                continue
-            now.append(q[:2])
-            ahead.append(q_lead[:2])
-            vel.append(w[:2])
-            ids.append(nb.drone_id)
-        if not now:
-            empty = np.zeros((0, 2))
-            return empty, empty, empty, np.zeros(0, dtype=int), dropped
-        return np.array(now), np.array(ahead), np.array(vel), np.array(ids, dtype=int), dropped
-
-    @staticmethod
-    def _points(obs: Observation) -> tuple[np.ndarray, int]:
-        try:
-            pts = np.asarray(obs.obstacle_points, dtype=float).reshape(-1, 2)
-        except (ValueError, TypeError):
-            return np.zeros((0, 2)), -1
-        ok = np.all(np.isfinite(pts), axis=1)
-        return pts[ok], int(len(pts) - ok.sum())
-
     # -- the tick ----------------------------------------------------------------------------
     def decide(self, obs: Observation) -> Decision:
         t0 = time.perf_counter()
@@ -199,10 +111,10 @@ class ErcController:
         dt = s.dt if self._last_t is None or not 0.0 < obs.t - self._last_t < 1.0 else obs.t - self._last_t
         self._last_t = obs.t
         lead = prm.lead_time
-        p_lead = p + lead * _clip_norm(v, s.max_speed)
+        p_lead = p + lead * clip_norm(v, s.max_speed)
 
-        nbr, nbr_lead, nbr_vel, nbr_ids, dropped_nbrs = self._neighbours(obs, lead)
-        pts, dropped_pts = self._points(obs)
+        nbr, nbr_lead, nbr_vel, nbr_ids, dropped_nbrs = read_neighbours(obs, s.drone_id, lead)
+        pts, dropped_pts = read_points(obs)
 
         est = estimate_width(p, pts, self.u_ref, s.sensing_range, self.width_params)
         mode, kappa = self.reconf.update(None if est is None else est.width, dt)
@@ -215,7 +127,7 @@ class ErcController:
             ref = formation_reference(s.drone_id, nbr_lead, nbr_ids, self.offsets, u, kappa)
             if ref is not None:
                 n_slot = int(np.count_nonzero((nbr_ids >= 0) & (nbr_ids < len(self.offsets))))
-                v_des = v_des + _clip_norm(prm.k_form * n_slot * (ref - p_lead), prm.form_cap * s.v_ref)
+                v_des = v_des + clip_norm(prm.k_form * n_slot * (ref - p_lead), prm.form_cap * s.v_ref)
         else:
             k = leader_index(p, nbr, u)
             if k is None:
@@ -231,22 +143,19 @@ class ErcController:
         rel_pts = p - pts
         dist_pts = np.hypot(rel_pts[:, 0], rel_pts[:, 1])
         near = dist_pts < self.alert_obstacle + lead * s.max_speed
-        v_own = _clip_norm(v, s.max_speed)
-        away = _closest_approach(rel_pts[near], np.broadcast_to(v_own, (int(near.sum()), 2)), lead)
-        contacts = _obstacle_contacts(pts[near], away, prm.dbscan_eps, prm.contact_band)
-        v_obs = prm.w_obs * _repulsion(contacts, self.alert_obstacle, prm.c_obs)
+        v_own = clip_norm(v, s.max_speed)
+        away = closest_approach(rel_pts[near], np.broadcast_to(v_own, (int(near.sum()), 2)), lead)
+        contacts = obstacle_contacts(pts[near], away, prm.dbscan_eps, prm.contact_band)
+        v_obs = prm.w_obs * repulsion(contacts, self.alert_obstacle, prm.c_obs)
         nbr_motion = nbr_vel
-        v_col = prm.w_col * _repulsion(
-            _closest_approach(p - nbr, v_own - nbr_motion, lead), self.alert_neighbour, prm.c_col
+        v_col = prm.w_col * repulsion(
+            closest_approach(p - nbr, v_own - nbr_motion, lead), self.alert_neighbour, prm.c_col
         )
         v_des = v_des + v_obs + v_col
 
         # saturation: the change from the measured velocity, then the speed; vertical first
         vz = prm.climb_rate(s.altitude, float(pos3[2]), s.max_speed)
-        step = np.nan_to_num(v_des - v, nan=0.0, posinf=0.0, neginf=0.0)
-        step = _clip_norm(step, s.max_accel * max(dt, prm.response_time))
-        v_h = _clip_norm(v + step, math.sqrt(max(s.max_speed**2 - vz**2, 0.0)))
-        cmd = np.array([v_h[0], v_h[1], vz])
+        cmd = bounded_command(v_des, v, vz, dt, prm.response_time, s.max_speed, s.max_accel)
 
         steps = prm.horizon_dt * np.arange(1, prm.horizon_steps + 1)
         traj = pos3[None, :] + steps[:, None] * cmd[None, :]

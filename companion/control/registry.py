@@ -14,12 +14,14 @@ from pydantic import BaseModel, ValidationError
 from companion.control.erc import ErcController, ErcParams
 from companion.control.prc import PrcController, PrcParams
 from companion.control.types import Controller, ControllerSetup
+from companion.control.vshape import VshapeController, VshapeParams
 from companion.settings import validation_message
 
 # name -> (parameter model, factory)
 _FACTORIES: dict[str, tuple[type[BaseModel], Callable[[ControllerSetup, Any], Controller]]] = {
     "erc": (ErcParams, ErcController),
     "prc": (PrcParams, PrcController),
+    "vshape": (VshapeParams, VshapeController),
 }
 CONTROLLERS: tuple[str, ...] = tuple(_FACTORIES)
 
