@@ -7,11 +7,10 @@ same controllers by registry name, the same scenario files, lockstep, faster tha
 time) and `Flight.metrics()` (the SIL's scoring), so a cell here and a `swarm-sil run`
 disagree only by the plant and the transport.
 
-Plants (`PLANTS`): "ideal" is the harness' double integrator with tau = 0 (velocity =
-command), "lagged" its first-order lag (`harness.PLANT_TAU`, bounded acceleration). A
-plant is a function (scenario, controller, seed, time_limit) -> `FlightRow`; a
-"jsbsim" plant (the simulator's JSBSim vehicle and PX4-like loop, `sim_bridge.fleet`,
-as `tests/flight_rig.py` flies it) plugs in there.
+Plants (`PLANTS`, each a function (scenario, controller, seed, time_limit, name) ->
+`FlightRow`): "ideal" is the harness' double integrator with tau = 0 (velocity =
+command), "lagged" its first-order lag (`harness.PLANT_TAU`, bounded acceleration),
+"jsbsim" the simulator's own vehicles in lockstep (`sim_bridge.eval_jsbsim`).
 
 Outputs in OUT: `flights.csv` (one row per flight, written as flights finish so an
 interrupted grid keeps them, rewritten in grid order at the end), `table.csv` and
@@ -122,26 +121,40 @@ def _point_mass(tau: float) -> Callable[..., FlightRow]:
     def plant(scenario: Scenario, controller: str, seed: int, time_limit: float | None, name: str) -> FlightRow:
         t0 = time.perf_counter()
         f = fly(scenario, controller, seed=seed, tau=tau, time_limit=time_limit)
-        m = f.metrics()
-        solve_ms = f.solve_times * 1e3
-        return FlightRow(
-            scenario.name,
-            controller,
-            name,
-            seed,
-            {k: m.get(k) for k in METRIC_KEYS},
-            float(np.percentile(solve_ms, 50)),
-            float(np.percentile(solve_ms, 99)),
-            time.perf_counter() - t0,
-        )
+        return _row(scenario, controller, name, seed, f.metrics(), f.solve_times, t0)
 
     return plant
 
 
-# name -> flight function; "jsbsim" (sim_bridge.fleet's vehicles, stepped in lockstep) goes here
+def _jsbsim(scenario: Scenario, controller: str, seed: int, time_limit: float | None, name: str) -> FlightRow:
+    from sim_bridge.eval_jsbsim import fly_jsbsim  # JSBSim loads only for this plant
+
+    t0 = time.perf_counter()
+    metrics, solve_times = fly_jsbsim(scenario, controller, seed, time_limit)
+    return _row(scenario, controller, name, seed, metrics, solve_times, t0)
+
+
+def _row(
+    scenario: Scenario, controller: str, plant: str, seed: int, m: dict, solve_s: np.ndarray, t0: float
+) -> FlightRow:
+    solve_ms = solve_s * 1e3
+    return FlightRow(
+        scenario.name,
+        controller,
+        plant,
+        seed,
+        {k: m.get(k) for k in METRIC_KEYS},
+        float(np.percentile(solve_ms, 50)),
+        float(np.percentile(solve_ms, 99)),
+        time.perf_counter() - t0,
+    )
+
+
+# name -> flight function (scenario, controller, seed, time_limit, name) -> FlightRow
 PLANTS: dict[str, Callable[..., FlightRow]] = {
     "ideal": _point_mass(0.0),
     "lagged": _point_mass(PLANT_TAU),
+    "jsbsim": _jsbsim,
 }
 
 

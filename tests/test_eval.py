@@ -88,3 +88,14 @@ def test_bad_flags_are_one_line_and_exit_2(flags, names, capsys, tmp_path):
     err = capsys.readouterr().err.strip().splitlines()
     assert exit_.value.code == 2 and len(err) == 1 and names in err[0]
     assert not (tmp_path / "out").exists()  # refused before anything flew
+
+
+def test_the_jsbsim_plant_flies_the_simulators_vehicles():
+    scenario = load_scenario(cli.resolve_scenario("open-field"))
+    row = evaluate.run_job(evaluate.Job(scenario, "erc", "jsbsim", 1, time_limit=8.0))
+    m = row.metrics
+    assert row.plant == "jsbsim" and not m["reached_goal"] and m["travel_time_s"] is None  # 8 s: not there yet
+    assert m["collisions"] == 0 and m["min_separation_m"] > 0.4
+    assert 0.3 < m["mean_speed_mps"] < 1.6 and m["mean_order"] > 0.5  # airborne in offboard and forming up
+    ideal = evaluate.run_job(evaluate.Job(scenario, "erc", "ideal", 1, time_limit=8.0))
+    assert ideal.metrics["acceleration_cost"] != m["acceleration_cost"]  # another plant

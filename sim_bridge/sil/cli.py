@@ -55,7 +55,11 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     )
     ev.add_argument("--controllers", default=None, help=f"comma-separated, of {', '.join(CONTROLLERS)} (default: all)")
     ev.add_argument("--seeds", default="1-10", help="swarm seeds: 1-10, 1,4,7 or 3 (default 1-10)")
-    ev.add_argument("--plant", default="lagged", help="ideal (velocity = command) or lagged (default: tau 0.3 s)")
+    ev.add_argument(
+        "--plant",
+        default="lagged",
+        help="ideal (velocity = command), lagged (default: tau 0.3 s) or jsbsim (the simulator's vehicles)",
+    )
     ev.add_argument("--out", type=Path, default=None, help="output directory (default runs/eval-<time>)")
     ev.add_argument("--workers", type=int, default=None, help="processes (default: min(2, cpus))")
     ev.add_argument("--time-limit", type=float, default=None, help="simulated s per flight (default: the scenario's)")
