@@ -272,7 +272,10 @@ def fly(
         armed=np.ones((S, n), dtype=bool),
     )
     t_ticks = np.arange(K) * dt
-    traces = [ControllerTrace(t_ticks, kappas[:K, i].copy(), modes[:K, i] == "tailgating", d_ref[i]) for i in range(n)]
+    traces = [
+        ControllerTrace(t_ticks, kappas[:K, i].copy(), modes[:K, i] == "tailgating", d_ref[i], solve[:K, i] * 1e3)
+        for i in range(n)
+    ]
     return Flight(
         scenario=scenario,
         controller=controller,

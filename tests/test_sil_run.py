@@ -49,6 +49,14 @@ def test_default_scenario_five_drones_succeeds(tmp_path: Path, controller: str |
     ]
     assert any(t["ctl_mode"] == "tailgating" for t in ticks)
     assert any(t["phase"] == "mission" and t["kappa"] is not None and 0.0 < t["kappa"] < 1.0 for t in ticks)
+    # the flight report: every plot a non-empty PNG, each shown by index.html
+    from sim_bridge.report import PLOTS
+
+    report = out / metrics["report"]
+    page = report.read_text()
+    for name in PLOTS:
+        assert (report.parent / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f'src="{name}"' in page, name
+    assert "mean_formation_error_m" in page
     # no process the launcher started is left running
     leftover = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
     assert leftover.stdout.strip() == "", f"orphans: {leftover.stdout}"

@@ -29,6 +29,7 @@ from companion.errors import UserError
 from companion.link.px4 import VEHICLE_PORT_OFFSET
 from companion.operator.client import SwarmControl
 from companion.scenario import Scenario
+from sim_bridge.report import write_report
 from sim_bridge.sil.processes import ProcessGroup
 from sim_bridge.sil.scoring import (
     collision_events,
@@ -182,6 +183,11 @@ def run_sil(opt: SilOptions) -> dict:
     metrics["outcome"] = outcome
     metrics["start"] = start_info
     metrics["wall_time_s"] = round(time.monotonic() - started, 1)
+    try:  # the plots must never cost the metrics
+        metrics["report"] = str(write_report(opt.out / "report", track, sc, traces, metrics).relative_to(opt.out))
+    except Exception as exc:  # noqa: BLE001
+        metrics["report"] = None
+        metrics["report_error"] = f"{exc.__class__.__name__}: {exc}"
     (opt.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
 

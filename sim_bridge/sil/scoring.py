@@ -39,6 +39,7 @@ class ControllerTrace:
     kappa: np.ndarray
     tailgating: np.ndarray  # bool
     d_ref: float | None  # the controller's single-file gap, if it reported one
+    solve_ms: np.ndarray | None = None  # the controller's solve time per tick, for the report
 
     def at(self, t: float) -> tuple[float, bool] | None:
         k = int(np.searchsorted(self.t, t, side="right")) - 1
@@ -48,7 +49,7 @@ class ControllerTrace:
 
 
 def read_controller_trace(path: Path) -> ControllerTrace | None:
-    ts, ks, tg = [], [], []
+    ts, ks, tg, sv = [], [], [], []
     d_ref = None
     if not path.exists():
         return None
@@ -62,10 +63,11 @@ def read_controller_trace(path: Path) -> ControllerTrace | None:
                 ts.append(rec["t"])
                 ks.append(rec.get("kappa") or 0.0)
                 tg.append(rec.get("ctl_mode") == "tailgating")
+                sv.append(rec.get("solve_ms") or 0.0)
                 d_ref = (rec.get("diag") or {}).get("d_ref", d_ref)
     if not ts:
         return None
-    return ControllerTrace(np.array(ts), np.array(ks), np.array(tg), d_ref)
+    return ControllerTrace(np.array(ts), np.array(ks), np.array(tg), d_ref, np.array(sv))
 
 
 def progress(track: TruthTrack, u_ref: np.ndarray) -> np.ndarray:
@@ -134,16 +136,14 @@ def _every(t: np.ndarray, a: int, b: int, step: float) -> list[int]:
     return out
 
 
-def formation_errors(
+def formation_error_series(
     track: TruthTrack, scenario: Scenario, traces: list[ControllerTrace | None], a: int, b: int, d_ref: float
-) -> np.ndarray:
-    """|p_i - p*_i| for every drone and mission sample where its controller's mode is known.
-
-    Sampled at most every ERROR_STEP_S: the control rate, where the reference changes.
-    """
+) -> list[tuple[int, np.ndarray]]:
+    """Per mission sample k (at most every ERROR_STEP_S: the control rate, where the reference
+    changes), |p_i - p*_i| of the drones whose controller's mode is known then."""
     offsets, u_ref = scenario.offsets(), scenario.mission.u_ref
     n = track.drones
-    errs = []
+    out = []
     for k in _every(track.t, a, b, ERROR_STEP_S):
         said = [tr.at(track.t[k]) if tr is not None else None for tr in traces]
         known = [s is not None for s in said]
@@ -153,8 +153,32 @@ def formation_errors(
         modes = ["tailgating" if s is not None and s[1] else "formation" for s in said]
         refs = swarm_references(track.position[k], offsets, u_ref, kappas, modes, d_ref)
         e = np.linalg.norm(track.position[k, :, :2] - refs, axis=1)
-        errs.extend(float(e[i]) for i in range(n) if known[i] and np.isfinite(e[i]))
-    return np.array(errs)
+        out.append((k, np.array([float(e[i]) for i in range(n) if known[i] and np.isfinite(e[i])])))
+    return out
+
+
+def formation_errors(
+    track: TruthTrack, scenario: Scenario, traces: list[ControllerTrace | None], a: int, b: int, d_ref: float
+) -> np.ndarray:
+    """|p_i - p*_i| for every drone and mission sample where its controller's mode is known."""
+    series = formation_error_series(track, scenario, traces, a, b, d_ref)
+    return np.concatenate([e for _, e in series]) if series else np.zeros(0)
+
+
+def order_series(track: TruthTrack, a: int, b: int) -> np.ndarray:
+    """Phi per sample of a..b: |sum of the moving drones' unit headings| / their number; NaN when none moves."""
+    v = track.velocity[a : b + 1, :, :2]
+    speed = np.linalg.norm(v, axis=-1)
+    moving = speed > MOVING_MPS
+    heading = np.where(moving[..., None], v / np.maximum(speed, 1e-9)[..., None], 0.0)
+    order = np.linalg.norm(heading.sum(axis=1), axis=-1) / np.maximum(moving.sum(axis=1), 1)
+    return np.where(moving.any(axis=1), order, np.nan)
+
+
+def reference_gap(traces: list[ControllerTrace | None], scenario: Scenario) -> float:
+    """The single-file gap the controllers reported, else the thesis' d_ref = 3r."""
+    reported = [tr.d_ref for tr in traces if tr is not None and tr.d_ref is not None]
+    return reported[0] if reported else 3.0 * scenario.vehicle.radius
 
 
 def score(
@@ -165,8 +189,7 @@ def score(
     tau: float = 0.1,
 ) -> dict:
     n = track.drones
-    reported = [tr.d_ref for tr in traces if tr is not None and tr.d_ref is not None]
-    d_ref = reported[0] if reported else 3.0 * scenario.vehicle.radius  # the thesis' d_ref = 3r otherwise
+    d_ref = reference_gap(traces, scenario)
     pairs, walls = collision_events(track, scenario) if len(track.t) else (set(), set())
     a, b, reached = mission_window(track, scenario) if len(track.t) else (0, -1, False)
     flown = b > a
@@ -190,12 +213,9 @@ def score(
         "scenario": scenario.name,
     }
     if flown:
-        v = track.velocity[a : b + 1, :, :2]
-        speed = np.linalg.norm(v, axis=-1)
-        moving = speed > MOVING_MPS
-        heading = np.where(moving[..., None], v / np.maximum(speed, 1e-9)[..., None], 0.0)
-        order = np.linalg.norm(heading.sum(axis=1), axis=-1) / np.maximum(moving.sum(axis=1), 1)
-        metrics["mean_order"] = float(order[moving.any(axis=1)].mean()) if moving.any() else math.nan
+        speed = np.linalg.norm(track.velocity[a : b + 1, :, :2], axis=-1)
+        order = order_series(track, a, b)
+        metrics["mean_order"] = float(np.nanmean(order)) if np.isfinite(order).any() else math.nan
         metrics["mean_speed_mps"] = float(speed.mean())
         vs = _resample(track, a, b, tau)
         u = np.diff(vs, axis=0) / tau

@@ -1,0 +1,161 @@
+"""The flight report: PNG plots of one flight and an index.html that shows them with its metrics.
+
+Drawn from the same inputs the scoring reads (ground truth, each controller's trace), so a
+SIL run and an in-process flight give the same pictures:
+- trajectories.png: the paths over the obstacles, with formation snapshots at intervals;
+- reconfiguration.png: kappa of every drone, and how many drones fly each mode (thesis Fig. 4.4c/d);
+- performance.png: speed (mean and range), order and formation error over time (Fig. 4.5);
+- solve_times.png: the histogram of the controllers' solve times, with p50 and p99.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: no display on a companion computer or in CI
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from companion.scenario import Scenario  # noqa: E402
+from sim_bridge.sil.scoring import (  # noqa: E402
+    ControllerTrace,
+    formation_error_series,
+    mission_window,
+    order_series,
+    reference_gap,
+)
+from sim_bridge.sil.truth import TruthTrack  # noqa: E402
+
+SNAPSHOT_S = 5.0
+PLOTS = ("trajectories.png", "reconfiguration.png", "performance.png", "solve_times.png")
+
+
+def write_report(
+    out: Path, track: TruthTrack, scenario: Scenario, traces: list[ControllerTrace | None], metrics: dict
+) -> Path:
+    """Write the plots and index.html into `out`; the path of index.html."""
+    out.mkdir(parents=True, exist_ok=True)
+    a, b, _ = mission_window(track, scenario) if len(track.t) else (0, -1, False)
+    if b <= a:  # nothing flown: the page still says so, with the metrics
+        a, b = 0, len(track.t) - 1
+    t0 = float(track.t[a]) if len(track.t) else 0.0
+    drawn = []
+    for name, draw in zip(PLOTS, (_trajectories, _reconfiguration, _performance, _solve_times), strict=True):
+        fig = draw(track, scenario, traces, a, b, t0)
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+        drawn.append(name)
+    index = out / "index.html"
+    index.write_text(_page(scenario, metrics, drawn), encoding="utf-8")
+    return index
+
+
+def _trajectories(track, scenario, traces, a, b, t0):
+    fig, ax = plt.subplots(figsize=(10, 5))
+    for poly in scenario.polygons():
+        ax.fill(poly[:, 0], poly[:, 1], color="0.75", zorder=1)
+    if b >= a >= 0 and len(track.t):
+        p = track.position[a : b + 1]
+        for i in range(track.drones):
+            ax.plot(p[:, i, 0], p[:, i, 1], lw=1.0, label=f"drone {i}", zorder=2)
+        t = track.t[a : b + 1] - t0
+        for s in np.arange(0.0, t[-1] + 1e-9, SNAPSHOT_S):
+            k = int(np.searchsorted(t, s))
+            if k < len(t):
+                ax.plot(p[k, :, 0], p[k, :, 1], "o", ms=3, color="k", zorder=3)
+                ax.annotate(f"{s:.0f} s", p[k, 0, :2], fontsize=7, xytext=(3, 3), textcoords="offset points")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    ax.set_title(f"{scenario.name}: trajectories, formation every {SNAPSHOT_S:.0f} s")
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    return fig
+
+
+def _reconfiguration(track, scenario, traces, a, b, t0):
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
+    known = [tr for tr in traces if tr is not None]
+    for i, tr in enumerate(traces):
+        if tr is not None:
+            top.plot(tr.t - t0, tr.kappa, lw=1.0, label=f"drone {i}")
+    if known:
+        grid = np.unique(np.concatenate([tr.t for tr in known]))
+        tail = np.array([sum(bool(s[1]) for tr in known if (s := tr.at(t)) is not None) for t in grid])
+        seen = np.array([sum(tr.at(t) is not None for tr in known) for t in grid])
+        bottom.step(grid - t0, seen - tail, where="post", label="formation")
+        bottom.step(grid - t0, tail, where="post", label="tailgating")
+    top.set_ylabel("κ")
+    top.set_ylim(-0.05, 1.05)
+    top.legend(fontsize=7, ncol=5)
+    bottom.set_ylabel("drones")
+    bottom.set_xlabel("time in the mission (s)")
+    bottom.legend(fontsize=7)
+    top.set_title("reconfiguration: κ and drones per mode")
+    fig.tight_layout()
+    return fig
+
+
+def _performance(track, scenario, traces, a, b, t0):
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    if b > a:
+        t = track.t[a : b + 1] - t0
+        speed = np.linalg.norm(track.velocity[a : b + 1, :, :2], axis=-1)
+        axes[0].fill_between(t, speed.min(axis=1), speed.max(axis=1), alpha=0.3, label="min / max")
+        axes[0].plot(t, speed.mean(axis=1), label="mean")
+        axes[0].axhline(scenario.mission.speed, color="k", ls=":", lw=0.8, label="v_ref")
+        axes[1].plot(t, order_series(track, a, b))
+        series = formation_error_series(track, scenario, traces, a, b, reference_gap(traces, scenario))
+        te = [track.t[k] - t0 for k, e in series if len(e)]
+        axes[2].plot(te, [float(e.mean()) for _, e in series if len(e)])
+    axes[0].set_ylabel("speed (m/s)")
+    axes[0].legend(fontsize=7)
+    axes[1].set_ylabel("order Φ")
+    axes[2].set_ylabel("formation error (m)")
+    axes[2].set_xlabel("time in the mission (s)")
+    axes[0].set_title("speed, order and formation error")
+    fig.tight_layout()
+    return fig
+
+
+def _solve_times(track, scenario, traces, a, b, t0):
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ms = np.concatenate([tr.solve_ms for tr in traces if tr is not None and tr.solve_ms is not None] or [np.zeros(0)])
+    if len(ms):
+        ax.hist(ms, bins=50)
+        for q, style in ((50, "--"), (99, ":")):
+            v = float(np.percentile(ms, q))
+            ax.axvline(v, color="k", ls=style, lw=1.0, label=f"p{q} {v:.2f} ms")
+        ax.legend(fontsize=8)
+    ax.set_xlabel("solve time per tick (ms)")
+    ax.set_ylabel("ticks")
+    ax.set_title(f"controller solve times ({len(ms)} ticks)")
+    fig.tight_layout()
+    return fig
+
+
+def _cell(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.3f}" if math.isfinite(v) else "—"
+    return "—" if v is None else html.escape(str(v))
+
+
+def _page(scenario: Scenario, metrics: dict, plots: list[str]) -> str:
+    rows = "\n".join(
+        f"<tr><th>{html.escape(k)}</th><td>{_cell(v)}</td></tr>"
+        for k, v in metrics.items()
+        if not isinstance(v, dict | list)
+    )
+    images = "\n".join(f'<p><img src="{p}" alt="{p}"></p>' for p in plots)
+    title = f"{html.escape(scenario.name)}: {html.escape(str(metrics.get('controller', '')))}"
+    return (
+        "<!doctype html>\n<html><head><meta charset='utf-8'>"
+        f"<title>{title}</title>"
+        "<style>body{font-family:sans-serif;margin:2em} th{text-align:left;padding-right:2em}"
+        " img{max-width:100%}</style></head><body>\n"
+        f"<h1>{title}</h1>\n<table>\n{rows}\n</table>\n{images}\n</body></html>\n"
+    )
