@@ -12,6 +12,7 @@ from typing import Any
 from pydantic import BaseModel, ValidationError
 
 from companion.control.erc import ErcController, ErcParams
+from companion.control.pfc import PfcController, PfcParams
 from companion.control.prc import PrcController, PrcParams
 from companion.control.types import Controller, ControllerSetup
 from companion.control.vshape import VshapeController, VshapeParams
@@ -22,6 +23,7 @@ _FACTORIES: dict[str, tuple[type[BaseModel], Callable[[ControllerSetup, Any], Co
     "erc": (ErcParams, ErcController),
     "prc": (PrcParams, PrcController),
     "vshape": (VshapeParams, VshapeController),
+    "pfc": (PfcParams, PfcController),
 }
 CONTROLLERS: tuple[str, ...] = tuple(_FACTORIES)
 

@@ -22,6 +22,12 @@ Where we go beyond the thesis, and why:
   past its time budget, is replaced by the previous plan shifted in time (if recent)
   or by braking at u_max, flagged "fallback-..." in the Decision's status.
 Altitude is held with a bounded P term, as in ERC; yaw is not an output.
+
+`reconfigure=False` is PFC, the thesis' predictive formation control without
+reconfiguration (after Soria et al. 2021): the same NLP and solver, the formation
+always at kappa 1, never single file, no blocking-wall steering. The width is still
+estimated and reported, driving nothing, so metrics tell the open field from a passage
+the same way for both.
 """
 
 from __future__ import annotations
@@ -77,6 +83,7 @@ class PrcParams(ReconfigurationTuning):
     solver: str = Field(default=DEFAULT_VARIANT, description="solver variant (see prc.solver.VARIANTS)")
     time_budget_s: float = Field(default=0.05, gt=0.0, description="a slower solve is replaced by the fallback")
     plan_max_age_s: float = Field(default=0.6, ge=0.0, description="the previous plan is reused this long at most")
+    reconfigure: bool = Field(default=True, description="False: PFC, the full formation always (kappa 1)")
 
 
 class PrcController:
@@ -262,12 +269,15 @@ class PrcController:
 
         est = estimate_width(p, pts, self.u_ref, s.sensing_range, self.width_params)
         width = None if est is None else est.width
-        opening = self._blocked(p, pts)
-        blocked = opening is not None
-        w_eff = width
-        if blocked:
-            w_eff = min(width if width is not None else math.inf, self.reconf.enter_width)
-        mode, kappa = self.reconf.update(w_eff, dt)
+        if prm.reconfigure:
+            opening = self._blocked(p, pts)
+            blocked = opening is not None
+            w_eff = width
+            if blocked:
+                w_eff = min(width if width is not None else math.inf, self.reconf.enter_width)
+            mode, kappa = self.reconf.update(w_eff, dt)
+        else:  # PFC: the width is only reported; self.reconf stays at formation, kappa 1 (the fallback reads it)
+            opening, blocked, mode, kappa = None, False, "formation", 1.0
 
         # reference trajectory p*_i at t + k h, k = 1..P
         P = prm.horizon_steps
