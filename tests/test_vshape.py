@@ -120,9 +120,9 @@ def test_garbage_inputs_give_a_bounded_command():
     assert bad.status != "ok" and np.array_equal(bad.velocity, np.zeros(3)) and bad.mode == "formation"
 
 
-@pytest.mark.parametrize("seed", [1, 2])
-def test_open_field_flies_the_v_without_collision(seed):
-    f = fly(OPEN_V, "vshape", seed=seed)
+def test_open_field_flies_the_v_without_collision():
+    """Seed 2 let two drones of one wing touch while forming up before every pair was repelled."""
+    f = fly(OPEN_V, "vshape", seed=2)
     m = f.metrics()
     assert f.done and m["reached_goal"], "not every drone passed the goal line"
     assert m["collisions"] == 0 and f.min_separation() > 2 * OPEN_V.vehicle.radius

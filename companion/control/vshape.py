@@ -4,7 +4,7 @@ Each drone sums behaviours (thesis eq. 2.11) into a desired horizontal velocity,
     leader:   v_g + v_r + v_c + v_o,   v_g = v_ref u_ref                        (migration)
     follower: v_f + v_r + v_c + v_o,   v_f = -k_f (p_i - p_d_i) + v_l           (eq. 2.6)
     v_r = sum over j in the same wing of k_r |d_ij - |p_ij||^beta_r sgn(d_ij - |p_ij|) p_ij/|p_ij|  (eq. 2.10)
-    v_c = repulsion from drones not in the same wing                             (eq. 2.9)
+    v_c = short-range repulsion from every drone (eq. 2.9's role; see below)
     v_o = repulsion from the nearest point of each sensed obstacle               (eqs. 2.7-2.8)
 then the change from the measured velocity is cut (u_max) and the speed at v_max, as in ERC.
 
@@ -26,12 +26,17 @@ Where we differ from the thesis (single integrator at 50 Hz, a goal point), and 
   autopilot at 10 Hz with link latency), the formation correction is bounded by
   form_cap * v_ref and the reconfiguration push by rec_cap, so a far-off start or a
   squeezed wing cannot ask for more than the vehicle gives.
-- Obstacle and cross-wing repulsion use the shared ERC profile c (1/d - 1/r_a)/d^2 with
+- Obstacle and drone repulsion use the shared ERC profile c (1/d - 1/r_a)/d^2 with
   the closest approach within lead_time (`behaviours.py`) instead of the thesis'
   exponentials: the exponential of eq. 2.9 reaches to the sensing radius and biases a
   formed V (left and right drones of a row 1.07 m apart push each other), and neither
   form holds a 10 Hz lagged loop off a wall with the thesis' stiffness. The profile is
-  zero beyond its alert radius, so a formed V is not disturbed.
+  zero beyond its alert radius (4r, under any slot distance), so a formed V is not
+  disturbed.
+- The drone repulsion acts on every pair, not only across wings: the thesis leaves
+  in-wing separation to the spring of eq. 2.10, which pushes at most k_r d_ij and let
+  drones of one wing touch while forming up from a random start (open field, seeds 1
+  and 2, minimum separation 0.36 and 0.27 m < 2r; with it 0.66 and 0.68 m).
 - No goal-distance stop and no wing-angle parameter alpha: the slots carry both.
 Altitude is held with a bounded P term; yaw is not an output (DESIGN.md section 2).
 """
@@ -71,10 +76,10 @@ class VshapeParams(Strict):
     rec_cap: float = Field(default=0.5, ge=0.0, description="reconfiguration push bound, m/s")
     w_obs: float = Field(default=0.4, ge=0.0, description="obstacle repulsion weight")
     c_obs: float = Field(default=0.5, ge=0.0, description="obstacle repulsion strength, m^3/s")
-    w_col: float = Field(default=0.5, ge=0.0, description="cross-wing repulsion weight")
-    c_col: float = Field(default=2.0, ge=0.0, description="cross-wing repulsion strength, m^3/s")
+    w_col: float = Field(default=0.5, ge=0.0, description="drone repulsion weight")
+    c_col: float = Field(default=2.0, ge=0.0, description="drone repulsion strength, m^3/s")
     alert_obstacle: float | None = Field(default=None, gt=0.0, description="obstacle alert radius, m (3r)")
-    alert_neighbour: float | None = Field(default=None, gt=0.0, description="cross-wing alert radius, m (4r)")
+    alert_neighbour: float | None = Field(default=None, gt=0.0, description="drone alert radius, m (4r)")
     contact_band: float = Field(
         default=0.1, ge=0.0, description="obstacle contact = mean of returns this close to the nearest, m"
     )
@@ -175,7 +180,7 @@ class VshapeController:
             if p_d is not None:
                 v_des = v_des + clip_norm(prm.k_form * (p_d - p_lead), prm.form_cap * s.v_ref)
 
-        # in-wing reconfiguration, cross-wing collision avoidance, obstacle avoidance
+        # in-wing reconfiguration, collision avoidance (every drone), obstacle avoidance
         v_rec = self._reconfiguration(p_lead, nbr_lead, nbr_ids)
         v_col = prm.w_col * repulsion(closest_approach(p - nbr, v_own - nbr_vel, lead), self.alert_neighbour, prm.c_col)
         rel_pts = p - pts
