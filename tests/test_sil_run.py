@@ -49,6 +49,9 @@ def test_default_scenario_five_drones_succeeds(tmp_path: Path, controller: str |
     ]
     assert any(t["ctl_mode"] == "tailgating" for t in ticks)
     assert any(t["phase"] == "mission" and t["kappa"] is not None and 0.0 < t["kappa"] < 1.0 for t in ticks)
+    # progress while it flew: sim time, the controllers' modes (over the bus), the worst separation so far
+    progress = [line for line in proc.stdout.splitlines() if line.startswith("t ") and "min separation" in line]
+    assert any("formation" in line for line in progress), proc.stdout
     # the flight report: every plot a non-empty PNG, each shown by index.html
     from sim_bridge.report import PLOTS
 

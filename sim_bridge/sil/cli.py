@@ -15,6 +15,7 @@ grid ran, whatever the flights' success; 2 on bad input.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -78,9 +79,33 @@ def _summary(m: dict, out: Path) -> str:
         ("mean order", f("mean_order")), ("mean speed [m/s]", f("mean_speed_mps")),
         ("mean formation error [m]", f("mean_formation_error_m")), ("acceleration cost", f("acceleration_cost", "{:.1f}")),
         ("travel time [s]", f("travel_time_s", "{:.1f}")), ("metrics", str(out / "metrics.json")),
+        ("report", str(out / m["report"]) if m.get("report") else "n/a"),
     ]  # fmt: skip
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
+
+
+def _progress_line(p) -> str:
+    modes = ", ".join(f"{m} {k}" for m, k in sorted(p.modes.items())) or "none in the mission yet"
+    phases = ", ".join(f"{ph} {k}" for ph, k in sorted(p.phases.items()))
+    sep = "—" if p.min_separation_m == float("inf") else f"{p.min_separation_m:.2f} m"
+    clear = "—" if p.min_clearance_m == float("inf") else f"{p.min_clearance_m:.2f} m"
+    return f"t {p.sim_time_s:5.1f} s | {modes} | phases: {phases} | min separation {sep}, clearance {clear}"
+
+
+def _progress_printer():
+    """On a terminal one line rewritten every second; in a log a line every 10 s."""
+    tty = sys.stdout.isatty()
+    last = [-float("inf")]
+
+    def show(p) -> None:
+        if tty:
+            print("\r" + _progress_line(p)[:200].ljust(200), end="", flush=True)
+        elif p.sim_time_s - last[0] >= 10.0:
+            last[0] = p.sim_time_s
+            print(_progress_line(p), flush=True)
+
+    return show
 
 
 def _main(argv: list[str] | None = None) -> int:
@@ -116,8 +141,11 @@ def _main(argv: list[str] | None = None) -> int:
             mavlink_base_port=args.mavlink_base_port,
             zenoh_base_port=args.zenoh_base_port,
             timeout_s=args.timeout,
-        )
+        ),
+        report=_progress_printer(),
     )
+    if sys.stdout.isatty():
+        print()
     print(_summary(metrics, out), flush=True)
     if metrics["outcome"] == "interrupted":
         return 130

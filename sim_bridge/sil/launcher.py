@@ -10,6 +10,7 @@ dies, or the timeout; then it stops everything it started and scores the flight.
 
 from __future__ import annotations
 
+import collections
 import json
 import math
 import signal
@@ -17,6 +18,7 @@ import socket
 import subprocess
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,6 +35,8 @@ from sim_bridge.report import write_report
 from sim_bridge.sil.processes import ProcessGroup
 from sim_bridge.sil.scoring import (
     collision_events,
+    obstacle_clearance,
+    pair_distances,
     progress,
     read_controller_trace,
     score,
@@ -40,8 +44,20 @@ from sim_bridge.sil.scoring import (
 from sim_bridge.sil.truth import TruthTail, read_truth, stack_rows
 
 SIM_READY_TIMEOUT_S = 30.0
+PROGRESS_S = 1.0  # how often the flight's progress is reported
 DRONES_READY_TIMEOUT_S = 60.0  # companions connected to their autopilots and waiting for a start
 POLL_S = 0.25
+
+
+@dataclass(frozen=True)
+class Progress:
+    """What the launcher knows mid-flight: simulated time, the controllers' modes (from status), the worst so far."""
+
+    sim_time_s: float
+    modes: dict[str, int]  # controller mode -> drones (status queries over the bus)
+    phases: dict[str, int]  # lifecycle phase -> drones
+    min_separation_m: float
+    min_clearance_m: float
 
 
 @dataclass(frozen=True)
@@ -108,6 +124,8 @@ class Watch:
         self.sc = scenario
         self.rows: list[dict] = []
         self.latest_t = math.nan
+        self.min_separation = math.inf
+        self.min_clearance = math.inf
 
     def poll(self) -> str | None:
         new = self.tail.new_rows()
@@ -119,6 +137,9 @@ class Watch:
         if not len(recent.t):
             return None
         self.latest_t = float(recent.t[-1])
+        if n > 1:
+            self.min_separation = min(self.min_separation, float(pair_distances(recent.position).min()))
+        self.min_clearance = min(self.min_clearance, float(obstacle_clearance(recent.position, self.sc).min()))
         pairs, walls = collision_events(recent, self.sc)
         if pairs or walls:
             return f"collision (pairs {sorted(pairs)}, wall contacts {sorted(walls)})"
@@ -127,7 +148,7 @@ class Watch:
         return None
 
 
-def run_sil(opt: SilOptions) -> dict:
+def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -> dict:
     sc, n = opt.scenario, opt.scenario.swarm.drones
     for i in range(n):
         _check_port_free(socket.SOCK_DGRAM, opt.mavlink_base_port + i, "--mavlink-base-port")
@@ -170,7 +191,8 @@ def run_sil(opt: SilOptions) -> dict:
                 ["--config", str(cfg_path)],
                 opt.out / "logs" / f"companion-{i}.log",
             )
-        outcome = start_swarm(opt, procs, start_info) or _watch_flight(opt, procs, truth_path)
+        with SwarmControl(opt.swarm_id, [zenoh_endpoint(opt, i) for i in range(n)]) as ctl:
+            outcome = start_swarm(ctl, opt, procs, start_info) or _watch_flight(opt, procs, truth_path, ctl, report)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: stop everything, still score what was flown
         outcome = "interrupted"
     finally:
@@ -197,39 +219,53 @@ def _dead(procs: ProcessGroup) -> str | None:
     return "process exited early: " + ", ".join(f"{name} (code {code})" for name, code in dead) if dead else None
 
 
-def _watch_flight(opt: SilOptions, procs: ProcessGroup, truth_path: Path) -> str:
+def _watch_flight(
+    opt: SilOptions, procs: ProcessGroup, truth_path: Path, ctl: SwarmControl, report: Callable[[Progress], None] | None
+) -> str:
     """Why the flight ended: all past the goal, a collision, a dead process, or the timeout."""
     watch = Watch(truth_path, opt.scenario)
     limit = _timeout(opt.scenario, opt.timeout_s)
     deadline = time.monotonic() + limit
+    next_report = time.monotonic()
     while True:
         if (reason := watch.poll() or _dead(procs)) is not None:
             return reason
         if time.monotonic() > deadline:
             return f"timeout after {limit:.0f} s"
+        if report is not None and time.monotonic() >= next_report:
+            statuses = ctl.status(timeout=0.2).values()
+            report(
+                Progress(
+                    watch.latest_t - float(watch.rows[0]["t"]) if watch.rows else 0.0,
+                    dict(collections.Counter(s.ctl_mode for s in statuses if s.phase == "mission")),
+                    dict(collections.Counter(s.phase for s in statuses)),
+                    watch.min_separation,
+                    watch.min_clearance,
+                )
+            )
+            next_report = time.monotonic() + PROGRESS_S
         time.sleep(POLL_S)
 
 
-def start_swarm(opt: SilOptions, procs: ProcessGroup, info: dict) -> str | None:
+def start_swarm(ctl: SwarmControl, opt: SilOptions, procs: ProcessGroup, info: dict) -> str | None:
     """`swarm-ctl start` for the whole swarm once every drone waits for it; why not, or None when all accepted."""
     n = opt.scenario.swarm.drones
     t0 = time.monotonic()
-    with SwarmControl(opt.swarm_id, [zenoh_endpoint(opt, i) for i in range(n)]) as ctl:
-        while True:
-            statuses = ctl.status(timeout=1.0)
-            if len(statuses) == n and all(s.phase == "wait_start" for s in statuses.values()):
-                break
-            if (dead := _dead(procs)) is not None:
-                return dead
-            if time.monotonic() - t0 > DRONES_READY_TIMEOUT_S:
-                seen = {i: s.phase for i, s in statuses.items()}
-                return f"drones not ready to start within {DRONES_READY_TIMEOUT_S:.0f} s (phases: {seen})"
-            time.sleep(POLL_S)
-        info["ready_s"] = round(time.monotonic() - t0, 2)
-        t1 = time.monotonic()
-        acks = ctl.send(ctl.command("start"), set(range(n)), timeout=5.0)
-        info["acked_s"] = round(time.monotonic() - t1, 3)
-        info["acks"] = {i: {"accepted": a.accepted, "why": a.why} for i, a in acks.items()}
+    while True:
+        statuses = ctl.status(timeout=1.0)
+        if len(statuses) == n and all(s.phase == "wait_start" for s in statuses.values()):
+            break
+        if (dead := _dead(procs)) is not None:
+            return dead
+        if time.monotonic() - t0 > DRONES_READY_TIMEOUT_S:
+            seen = {i: s.phase for i, s in statuses.items()}
+            return f"drones not ready to start within {DRONES_READY_TIMEOUT_S:.0f} s (phases: {seen})"
+        time.sleep(POLL_S)
+    info["ready_s"] = round(time.monotonic() - t0, 2)
+    t1 = time.monotonic()
+    acks = ctl.send(ctl.command("start"), set(range(n)), timeout=5.0)
+    info["acked_s"] = round(time.monotonic() - t1, 3)
+    info["acks"] = {i: {"accepted": a.accepted, "why": a.why} for i, a in acks.items()}
     refused = [i for i in range(n) if i not in acks or not acks[i].accepted]
     return f"start not accepted by drones {refused}" if refused else None
 
