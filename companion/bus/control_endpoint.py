@@ -16,6 +16,7 @@ import zenoh
 
 from companion.bus import keys
 from companion.bus.control_messages import Ack, Command, ControlError, decode_command, encode
+from companion.bus.zenoh_bus import release
 
 COUNTERS = (
     "commands",  # accepted for decision (for this drone, new id)
@@ -124,8 +125,4 @@ class DroneControl:
             self._counters[name] = self._counters.get(name, 0) + 1
 
     def close(self) -> None:
-        for entity in (self._queryable, self._sub, self._ack_pub):
-            try:
-                entity.undeclare()
-            except zenoh.ZError:
-                pass
+        release(self._queryable, self._sub, self._ack_pub)

@@ -155,6 +155,20 @@ _SERDE_MESSAGE = re.compile(
 _PEST_LOCATION = re.compile(r"-->\s*(\d+):(\d+)")
 
 
+def release(*entities: Any, session: zenoh.Session | None = None) -> None:
+    """Undeclare Zenoh entities, then close `session`, ignoring what is already gone: shutdown must not fail."""
+    for entity in entities:
+        try:
+            entity.undeclare()
+        except zenoh.ZError:
+            pass
+    if session is not None:
+        try:
+            session.close()
+        except zenoh.ZError:
+            pass
+
+
 def zenoh_reason(exc: BaseException) -> str:
     """Zenoh's reason in one line, for users: no Rust source locations ('... at /root/.cargo/...'),
     serde's `Message { msg: "...", location: ... }` reduced to its text and line, a JSON5 syntax
@@ -415,15 +429,7 @@ class SwarmBus:
             if self._closed:
                 return
             self._closed = True
-        for entity in (self._subscriber, self._publisher):
-            try:
-                entity.undeclare()
-            except zenoh.ZError:
-                pass
-        try:
-            self._session.close()
-        except zenoh.ZError:
-            pass
+        release(self._subscriber, self._publisher, session=self._session)
 
     def __enter__(self) -> SwarmBus:
         return self

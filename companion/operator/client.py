@@ -24,7 +24,7 @@ from companion.bus.control_messages import (
     encode,
     new_command,
 )
-from companion.bus.zenoh_bus import BusConfigError, build_config, zenoh_reason
+from companion.bus.zenoh_bus import BusConfigError, build_config, release, zenoh_reason
 
 
 class SwarmControl:
@@ -145,15 +145,7 @@ class SwarmControl:
             time.sleep(poll_s)
 
     def close(self) -> None:
-        for entity in (self._state_sub, self._ack_sub, self._publisher):
-            try:
-                entity.undeclare()
-            except zenoh.ZError:
-                pass
-        try:
-            self._session.close()
-        except zenoh.ZError:
-            pass
+        release(self._state_sub, self._ack_sub, self._publisher, session=self._session)
 
     def __enter__(self) -> SwarmControl:
         return self
