@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -11,28 +9,12 @@ from hypothesis import strategies as st
 
 from companion.control.erc import ErcController, ErcParams
 from companion.control.registry import CONTROLLERS, make_controller
-from companion.control.types import NeighbourState, Observation
-from companion.scenario import load_scenario
 from sim_bridge.harness import fly, setups_for, with_seed
+from tests.controller_rig import nb, obs, scenario
 
-SCENARIOS = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
-PASSAGE = load_scenario(SCENARIOS / "thesis-passage-1.toml")
-OPEN = load_scenario(SCENARIOS / "open-field.toml")
+PASSAGE = scenario("thesis-passage-1")
+OPEN = scenario("open-field")
 SETUP = setups_for(PASSAGE)[0]
-
-
-def obs(position=(0.0, 3.0, 5.0), velocity=(0.0, 0.0, 0.0), neighbours=(), points=None, t=0.0):
-    return Observation(
-        t=t,
-        position=np.array(position, float),
-        velocity=np.array(velocity, float),
-        neighbours=tuple(neighbours),
-        obstacle_points=np.zeros((0, 2)) if points is None else np.asarray(points, float),
-    )
-
-
-def nb(i, position, velocity=(1.0, 0.0, 0.0), t=0.0):
-    return NeighbourState(drone_id=i, t=t, position=np.array(position, float), velocity=np.array(velocity, float))
 
 
 # -- registry --------------------------------------------------------------------------------

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import shutil
 from dataclasses import replace
+from functools import partial
 
 import numpy as np
 import pytest
@@ -13,8 +14,10 @@ from companion.control.prc import solver as prc_solver
 from companion.control.prc.controller import _problem
 from companion.control.prc.problem import Dims
 from companion.control.registry import CONTROLLERS, make_controller
-from companion.control.types import NeighbourState, Observation, controller_setup
+from companion.control.types import controller_setup
 from companion.mission import FormationSpec, MissionSpec, VehicleSpec
+from tests import controller_rig as rig
+from tests.controller_rig import nb, wall
 
 MISSION = MissionSpec(direction=(1.0, 0.0), speed=1.0, altitude=5.0, goal_line=22.0)
 SETUP = controller_setup(0, 5, MISSION, FormationSpec(shape="pentagon", spacing=1.2), VehicleSpec(), 0.1)
@@ -25,25 +28,7 @@ def fresh(**params) -> PrcController:
     return PrcController(SETUP, PrcParams(**params))
 
 
-def obs(position=(0.0, 3.0, 5.0), velocity=(1.0, 0.0, 0.0), neighbours=(), points=None, t=0.0):
-    return Observation(
-        t=t,
-        position=np.array(position, float),
-        velocity=np.array(velocity, float),
-        neighbours=tuple(neighbours),
-        obstacle_points=np.zeros((0, 2)) if points is None else np.asarray(points, float),
-    )
-
-
-def nb(i, position, velocity=(1.0, 0.0, 0.0), t=0.0, trajectory=None):
-    traj = np.zeros((0, 3)) if trajectory is None else np.asarray(trajectory, float)
-    return NeighbourState(
-        i, t, np.array(position, float), np.array(velocity, float), trajectory=traj, trajectory_dt=0.3
-    )
-
-
-def wall(x0, x1, y, n=41):
-    return np.column_stack([np.linspace(x0, x1, n), np.full(n, y)])
+obs = partial(rig.obs, velocity=(1.0, 0.0, 0.0))  # PRC's ticks start at cruise
 
 
 def bounded(d) -> bool:

@@ -3,37 +3,19 @@
 from __future__ import annotations
 
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from companion.control.registry import CONTROLLERS, make_controller
-from companion.control.types import NeighbourState, Observation
 from companion.control.vshape import VshapeController, vshape_leader, wing_sides
-from companion.scenario import load_scenario
 from sim_bridge.harness import fly, setups_for
+from tests.controller_rig import nb, obs, scenario
 
-SCENARIOS = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
-_OPEN = load_scenario(SCENARIOS / "open-field.toml")
-OPEN_V = _OPEN.model_copy(update={"formation": _OPEN.formation.model_copy(update={"shape": "v"})})
+OPEN_V = scenario("open-field", shape="v")
 SETUPS = setups_for(OPEN_V)
 LEADER = vshape_leader(np.asarray(SETUPS[0].offsets))
 FOLLOWER = next(s for s in SETUPS if s.drone_id != LEADER)
-
-
-def obs(position=(0.0, 3.0, 5.0), velocity=(0.0, 0.0, 0.0), neighbours=(), points=None, t=0.0):
-    return Observation(
-        t=t,
-        position=np.array(position, float),
-        velocity=np.array(velocity, float),
-        neighbours=tuple(neighbours),
-        obstacle_points=np.zeros((0, 2)) if points is None else np.asarray(points, float),
-    )
-
-
-def nb(i, position, velocity=(1.0, 0.0, 0.0), t=0.0):
-    return NeighbourState(drone_id=i, t=t, position=np.array(position, float), velocity=np.array(velocity, float))
 
 
 def test_registry_makes_it_and_rejects_unknown_params():

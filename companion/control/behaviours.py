@@ -2,18 +2,23 @@
 
 Reading an Observation defensively (garbage neighbours and points dropped and
 counted), the repulsion profile with its lag compensation, one contact per
-obstacle, and the command bounds (acceleration cut from the measured velocity,
-then the speed). Pure numpy, no state.
+obstacle, the command bounds (acceleration cut from the measured velocity, then
+the speed), the constant-velocity Decision they publish, and their tuning. The
+altitude hold (`AltitudeHold`) is PRC's too. Pure numpy, no state.
 """
 
 from __future__ import annotations
 
 import math
+import time
+from dataclasses import dataclass
 
 import numpy as np
+from pydantic import Field
 
-from companion.control.types import Observation
+from companion.control.types import Decision, Mode, Observation
 from companion.control.width import cluster_labels
+from companion.settings import Strict
 
 MIN_DIST = 0.05  # m: repulsion is evaluated no closer than this, so it stays finite
 
@@ -133,3 +138,135 @@ def own_state(obs: Observation) -> tuple[np.ndarray, np.ndarray] | None:
     if len(pos3) < 3 or len(vel3) < 3 or not (np.all(np.isfinite(pos3)) and np.all(np.isfinite(vel3))):
         return None
     return pos3, vel3
+
+
+def tick_dt(last_t: float | None, t: float, nominal: float) -> float:
+    """Seconds since the last tick; the nominal period on the first tick or after a gap of 1 s or more."""
+    return nominal if last_t is None or not 0.0 < t - last_t < 1.0 else t - last_t
+
+
+class AltitudeHold(Strict):
+    """Every controller here steers in the plane (DESIGN.md section 5): vz is a bounded P term on the altitude."""
+
+    k_alt: float = Field(default=1.0, ge=0.0, description="altitude P gain, 1/s")
+    max_climb: float = Field(default=1.0, gt=0.0, description="|vz| bound, m/s")
+
+    def climb_rate(self, altitude: float, z: float, max_speed: float) -> float:
+        """vz towards the mission altitude, within max_climb and the vehicle's max_speed."""
+        bound = min(self.max_climb, max_speed)
+        return float(np.clip(self.k_alt * (altitude - z), -bound, bound))
+
+
+class BehaviourTuning(AltitudeHold):
+    """What ERC and V-shape tune alike: repulsion, the lead and autopilot lag, the formation cap, the published plan."""
+
+    form_cap: float = Field(default=0.5, ge=0.0, description="formation correction bounded by form_cap * v_ref")
+    w_obs: float = Field(default=0.4, ge=0.0, description="obstacle repulsion weight k_o (authors: 8)")
+    c_obs: float = Field(default=0.5, ge=0.0, description="obstacle repulsion strength, m^3/s")
+    w_col: float = Field(default=0.5, ge=0.0, description="drone repulsion weight k_i (authors: 8)")
+    c_col: float = Field(default=2.0, ge=0.0, description="drone repulsion strength, m^3/s")
+    alert_obstacle: float | None = Field(default=None, gt=0.0, description="obstacle alert radius, m (3r)")
+    alert_neighbour: float | None = Field(default=None, gt=0.0, description="drone alert radius, m (4r)")
+    contact_band: float = Field(
+        default=0.1, ge=0.0, description="obstacle contact = mean of returns this close to the nearest, m"
+    )
+    response_time: float = Field(default=0.3, ge=0.0, description="autopilot velocity time constant, s")
+    lead_time: float = Field(default=0.4, ge=0.0, le=2.0, description="behaviours act on positions this far ahead, s")
+    horizon_steps: int = Field(default=15, ge=1, le=200, description="predicted trajectory length")
+    horizon_dt: float = Field(default=0.1, gt=0.0, description="predicted trajectory step, s")
+
+    def alert_radii(self, radius: float) -> tuple[float, float]:
+        """(obstacle, drone) alert radii r_a, m."""
+        return self.alert_obstacle or 3.0 * radius, self.alert_neighbour or 4.0 * radius
+
+
+@dataclass(frozen=True)
+class Surroundings:
+    """One tick's reading of an Observation: own state, where it will be in `lead` s, neighbours, obstacle points."""
+
+    pos3: np.ndarray  # (3,)
+    p: np.ndarray  # (2,)
+    v: np.ndarray  # (2,) measured
+    v_own: np.ndarray  # (2,) measured, cut at max_speed
+    p_lead: np.ndarray  # (2,) p + lead v_own
+    nbr: np.ndarray  # (m, 2) neighbours now
+    nbr_lead: np.ndarray  # (m, 2) ... in `lead` s (their shared predictions)
+    nbr_vel: np.ndarray  # (m, 2)
+    nbr_ids: np.ndarray  # (m,)
+    dropped_nbrs: int
+    pts: np.ndarray  # (k, 2) finite obstacle points
+    dropped_pts: int
+
+    def avoidance(
+        self, prm: BehaviourTuning, eps: float, alerts: tuple[float, float], lead: float, max_speed: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(v_obs, v_col): repulsion from one contact per obstacle and from every neighbour, at closest approach."""
+        alert_obs, alert_nbr = alerts
+        rel = self.p - self.pts
+        near = np.hypot(rel[:, 0], rel[:, 1]) < alert_obs + lead * max_speed
+        away = closest_approach(rel[near], np.broadcast_to(self.v_own, (int(near.sum()), 2)), lead)
+        contacts = obstacle_contacts(self.pts[near], away, eps, prm.contact_band)
+        v_obs = prm.w_obs * repulsion(contacts, alert_obs, prm.c_obs)
+        rel_nbr = closest_approach(self.p - self.nbr, self.v_own - self.nbr_vel, lead)
+        return v_obs, prm.w_col * repulsion(rel_nbr, alert_nbr, prm.c_col)
+
+    def diagnostics(self, v_obs: np.ndarray, v_col: np.ndarray) -> dict[str, float]:
+        """What both controllers log each tick: inputs used and dropped, nearest distances, pushes."""
+        d_pts = np.hypot(*(self.p - self.pts).T) if len(self.pts) else ()
+        d_nbr = np.hypot(*(self.p - self.nbr).T) if len(self.nbr) else ()
+        return {
+            "neighbours": float(len(self.nbr)),
+            "obstacle_points": float(len(self.pts)),
+            "dropped_points": float(self.dropped_pts),
+            "dropped_neighbours": float(self.dropped_nbrs),
+            "min_obstacle_distance": float(np.min(d_pts)) if len(d_pts) else -1.0,
+            "min_neighbour_distance": float(np.min(d_nbr)) if len(d_nbr) else -1.0,
+            "obstacle_push": float(np.hypot(*v_obs)),
+            "neighbour_push": float(np.hypot(*v_col)),
+        }
+
+
+def read_surroundings(obs: Observation, own_id: int, lead: float, max_speed: float) -> Surroundings | None:
+    """The tick's Surroundings; None when the own state is unusable."""
+    state = own_state(obs)
+    if state is None:
+        return None
+    pos3, vel3 = state
+    p, v = pos3[:2], vel3[:2]
+    v_own = clip_norm(v, max_speed)
+    nbr, nbr_lead, nbr_vel, nbr_ids, dropped_nbrs = read_neighbours(obs, own_id, lead)
+    pts, dropped_pts = read_points(obs)
+    return Surroundings(
+        pos3, p, v, v_own, p + lead * v_own, nbr, nbr_lead, nbr_vel, nbr_ids, dropped_nbrs, pts, dropped_pts
+    )
+
+
+def planned_decision(
+    t0: float, pos3: np.ndarray, cmd: np.ndarray, prm: BehaviourTuning, mode: Mode, kappa: float, diagnostics: dict
+) -> Decision:
+    """The command, and as the shared prediction the command held for the horizon (no model to predict with)."""
+    steps = prm.horizon_dt * np.arange(1, prm.horizon_steps + 1)
+    return Decision(
+        velocity=cmd,
+        trajectory=pos3[None, :] + steps[:, None] * cmd[None, :],
+        trajectory_dt=prm.horizon_dt,
+        mode=mode,
+        kappa=kappa,
+        status="ok",
+        solve_time_s=time.perf_counter() - t0,
+        diagnostics=diagnostics,
+    )
+
+
+def hold_decision(t0: float, why: str, horizon_dt: float, mode: Mode, kappa: float) -> Decision:
+    """Own state unusable: ask to hold still (zero velocity), predict nothing, and say why."""
+    return Decision(
+        velocity=np.zeros(3),
+        trajectory=np.zeros((0, 3)),
+        trajectory_dt=horizon_dt,
+        mode=mode,
+        kappa=kappa,
+        status=why,
+        solve_time_s=time.perf_counter() - t0,
+        diagnostics={},
+    )

@@ -24,12 +24,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 from pydantic import Field
 
+from companion.control.behaviours import AltitudeHold
 from companion.control.types import Mode
 from companion.control.width import WidthParams
-from companion.settings import Strict
 
 
 @dataclass(frozen=True)
@@ -46,9 +45,9 @@ class ReconfigParams:
             raise ValueError("exit_band and exit_hold_s must be >= 0, kappa_rise_rate > 0")
 
 
-class ReconfigurationTuning(Strict):
-    """The tuning every reconfiguring controller shares: the single-file gap, the mode switch, the width's DBSCAN,
-    and the altitude hold (a bounded P term: both controllers steer in the plane only)."""
+class ReconfigurationTuning(AltitudeHold):
+    """The tuning every reconfiguring controller (ERC, PRC) shares: the single-file gap, the mode switch and the
+    width's DBSCAN, on top of the altitude hold every controller has."""
 
     d_ref: float | None = Field(default=None, gt=0.0, description="gap behind the leader in single file, m (5r)")
     lam: float = Field(default=12.0, gt=2.0, description="tailgating when the width <= lam * r")
@@ -57,13 +56,6 @@ class ReconfigurationTuning(Strict):
     kappa_rise_rate: float = Field(default=0.5, gt=0.0, description="kappa's largest growth rate, 1/s")
     dbscan_eps: float = Field(default=0.4, gt=0.0, description="DBSCAN radius for grouping points, m")
     dbscan_min_samples: int = Field(default=2, ge=1)
-    k_alt: float = Field(default=1.0, ge=0.0, description="altitude P gain, 1/s")
-    max_climb: float = Field(default=1.0, gt=0.0, description="|vz| bound, m/s")
-
-    def climb_rate(self, altitude: float, z: float, max_speed: float) -> float:
-        """vz towards the mission altitude, within max_climb and the vehicle's max_speed."""
-        bound = min(self.max_climb, max_speed)
-        return float(np.clip(self.k_alt * (altitude - z), -bound, bound))
 
     def gap(self, radius: float) -> float:
         return self.d_ref or 5.0 * radius

@@ -49,47 +49,29 @@ import numpy as np
 from pydantic import Field
 
 from companion.control.behaviours import (
+    BehaviourTuning,
     bounded_command,
     clip_norm,
-    closest_approach,
-    obstacle_contacts,
-    own_state,
-    read_neighbours,
-    read_points,
-    repulsion,
+    hold_decision,
+    planned_decision,
+    read_surroundings,
+    tick_dt,
 )
 from companion.control.formation import offsets_enu
 from companion.control.references import formation_reference
 from companion.control.types import ControllerSetup, Decision, Observation, checked_geometry
-from companion.settings import Strict
 
 _SIDE_TOL = 1e-6  # m: lateral slot offsets closer than this to the leader's are on the centre line
 
 
-class VshapeParams(Strict):
-    """V-shape tuning. Alert radii default to multiples of the drone radius r when None."""
+class VshapeParams(BehaviourTuning):
+    """V-shape tuning: the shared behaviour tuning (repulsion, lead, caps, altitude) plus the formation and wing gains."""
 
     k_form: float = Field(default=1.0, ge=0.0, description="formation gain k_f, 1/s")
-    form_cap: float = Field(default=0.5, ge=0.0, description="formation correction bounded by form_cap * v_ref")
     k_rec: float = Field(default=0.5, ge=0.0, description="in-wing reconfiguration gain k_r")
     beta_rec: float = Field(default=1.0, gt=0.0, le=4.0, description="reconfiguration smoothness beta_r")
     rec_cap: float = Field(default=0.5, ge=0.0, description="reconfiguration push bound, m/s")
-    w_obs: float = Field(default=0.4, ge=0.0, description="obstacle repulsion weight")
-    c_obs: float = Field(default=0.5, ge=0.0, description="obstacle repulsion strength, m^3/s")
-    w_col: float = Field(default=0.5, ge=0.0, description="drone repulsion weight")
-    c_col: float = Field(default=2.0, ge=0.0, description="drone repulsion strength, m^3/s")
-    alert_obstacle: float | None = Field(default=None, gt=0.0, description="obstacle alert radius, m (3r)")
-    alert_neighbour: float | None = Field(default=None, gt=0.0, description="drone alert radius, m (4r)")
-    contact_band: float = Field(
-        default=0.1, ge=0.0, description="obstacle contact = mean of returns this close to the nearest, m"
-    )
     dbscan_eps: float = Field(default=0.4, gt=0.0, description="returns closer than this are one obstacle, m")
-    response_time: float = Field(default=0.3, ge=0.0, description="autopilot velocity time constant, s")
-    lead_time: float = Field(default=0.4, ge=0.0, le=2.0, description="behaviours act on positions this far ahead, s")
-    k_alt: float = Field(default=1.0, ge=0.0, description="altitude P gain, 1/s")
-    max_climb: float = Field(default=1.0, gt=0.0, description="|vz| bound, m/s")
-    horizon_steps: int = Field(default=15, ge=1, le=200, description="predicted trajectory length")
-    horizon_dt: float = Field(default=0.1, gt=0.0, description="predicted trajectory step, s")
 
 
 def vshape_leader(offsets: np.ndarray) -> int:
@@ -114,14 +96,12 @@ class VshapeController:
         offsets, u_ref = checked_geometry(setup)
         self.setup = setup
         self.params = params or VshapeParams()
-        p, r = self.params, setup.radius
         self.u_ref = u_ref
         self.offsets = offsets
         self.slots = offsets_enu(offsets, u_ref)
         self.leader = vshape_leader(offsets)
         self.sides = wing_sides(offsets, self.leader)
-        self.alert_obstacle = p.alert_obstacle or 3.0 * r
-        self.alert_neighbour = p.alert_neighbour or 4.0 * r
+        self.alerts = self.params.alert_radii(setup.radius)
         self._last_t: float | None = None
 
     def same_wing(self, j: int) -> bool:
@@ -146,21 +126,13 @@ class VshapeController:
 
     def decide(self, obs: Observation) -> Decision:
         t0 = time.perf_counter()
-        s, prm = self.setup, self.params
-        state = own_state(obs)
-        if state is None:
-            return self._fallback(t0, "bad-own-state")
-        pos3, vel3 = state
-        p, v = pos3[:2], vel3[:2]
-        dt = s.dt if self._last_t is None or not 0.0 < obs.t - self._last_t < 1.0 else obs.t - self._last_t
+        s, prm, lead = self.setup, self.params, self.params.lead_time
+        see = read_surroundings(obs, s.drone_id, lead, s.max_speed)
+        if see is None:
+            return hold_decision(t0, "bad-own-state", prm.horizon_dt, "formation", 1.0)
+        dt = tick_dt(self._last_t, obs.t, s.dt)
         self._last_t = obs.t
-        lead = prm.lead_time
-        v_own = clip_norm(v, s.max_speed)
-        p_lead = p + lead * v_own
-
-        nbr, nbr_lead, nbr_vel, nbr_ids, dropped_nbrs = read_neighbours(obs, s.drone_id, lead)
-        pts, dropped_pts = read_points(obs)
-        known = (nbr_ids >= 0) & (nbr_ids < len(self.slots))
+        known = (see.nbr_ids >= 0) & (see.nbr_ids < len(self.slots))
 
         # goal (leader) or formation (follower) behaviour
         migrate = s.v_ref * self.u_ref
@@ -168,68 +140,30 @@ class VshapeController:
         if s.drone_id == self.leader:
             v_des = migrate
         else:
-            at = np.flatnonzero(nbr_ids == self.leader)
+            at = np.flatnonzero(see.nbr_ids == self.leader)
             if len(at):
                 hears_leader = True
                 k = int(at[0])
-                p_d = nbr_lead[k] + self.slots[s.drone_id] - self.slots[self.leader]
-                v_des = clip_norm(nbr_vel[k], s.max_speed)
+                p_d = see.nbr_lead[k] + self.slots[s.drone_id] - self.slots[self.leader]
+                v_des = clip_norm(see.nbr_vel[k], s.max_speed)
             else:
-                p_d = formation_reference(s.drone_id, nbr_lead[known], nbr_ids[known], self.offsets, self.u_ref, 1.0)
+                p_d = formation_reference(
+                    s.drone_id, see.nbr_lead[known], see.nbr_ids[known], self.offsets, self.u_ref, 1.0
+                )
                 v_des = migrate
             if p_d is not None:
-                v_des = v_des + clip_norm(prm.k_form * (p_d - p_lead), prm.form_cap * s.v_ref)
+                v_des = v_des + clip_norm(prm.k_form * (p_d - see.p_lead), prm.form_cap * s.v_ref)
 
         # in-wing reconfiguration, collision avoidance (every drone), obstacle avoidance
-        v_rec = self._reconfiguration(p_lead, nbr_lead, nbr_ids)
-        v_col = prm.w_col * repulsion(closest_approach(p - nbr, v_own - nbr_vel, lead), self.alert_neighbour, prm.c_col)
-        rel_pts = p - pts
-        dist_pts = np.hypot(rel_pts[:, 0], rel_pts[:, 1])
-        near = dist_pts < self.alert_obstacle + lead * s.max_speed
-        away = closest_approach(rel_pts[near], np.broadcast_to(v_own, (int(near.sum()), 2)), lead)
-        contacts = obstacle_contacts(pts[near], away, prm.dbscan_eps, prm.contact_band)
-        v_obs = prm.w_obs * repulsion(contacts, self.alert_obstacle, prm.c_obs)
+        v_rec = self._reconfiguration(see.p_lead, see.nbr_lead, see.nbr_ids)
+        v_obs, v_col = see.avoidance(prm, prm.dbscan_eps, self.alerts, lead, s.max_speed)
         v_des = v_des + v_rec + v_col + v_obs
 
-        bound = min(prm.max_climb, s.max_speed)
-        vz = float(np.clip(prm.k_alt * (s.altitude - float(pos3[2])), -bound, bound))
-        cmd = bounded_command(v_des, v, vz, dt, prm.response_time, s.max_speed, s.max_accel)
-
-        steps = prm.horizon_dt * np.arange(1, prm.horizon_steps + 1)
-        traj = pos3[None, :] + steps[:, None] * cmd[None, :]
-        diag = {
-            "neighbours": float(len(nbr)),
+        vz = prm.climb_rate(s.altitude, float(see.pos3[2]), s.max_speed)
+        cmd = bounded_command(v_des, see.v, vz, dt, prm.response_time, s.max_speed, s.max_accel)
+        diag = see.diagnostics(v_obs, v_col) | {
             "leader_id": float(self.leader),
             "hears_leader": float(hears_leader),
-            "obstacle_points": float(len(pts)),
-            "dropped_points": float(dropped_pts),
-            "dropped_neighbours": float(dropped_nbrs),
-            "min_obstacle_distance": float(dist_pts.min()) if len(pts) else -1.0,
-            "min_neighbour_distance": float(np.hypot(*(p - nbr).T).min()) if len(nbr) else -1.0,
-            "obstacle_push": float(np.hypot(*v_obs)),
-            "neighbour_push": float(np.hypot(*v_col)),
             "reconfiguration_push": float(np.hypot(*v_rec)),
         }
-        return Decision(
-            velocity=cmd,
-            trajectory=traj,
-            trajectory_dt=prm.horizon_dt,
-            mode="formation",
-            kappa=1.0,
-            status="ok",
-            solve_time_s=time.perf_counter() - t0,
-            diagnostics=diag,
-        )
-
-    def _fallback(self, t0: float, why: str) -> Decision:
-        """Own state unusable: ask to hold still (zero velocity) and say why."""
-        return Decision(
-            velocity=np.zeros(3),
-            trajectory=np.zeros((0, 3)),
-            trajectory_dt=self.params.horizon_dt,
-            mode="formation",
-            kappa=1.0,
-            status=why,
-            solve_time_s=time.perf_counter() - t0,
-            diagnostics={},
-        )
+        return planned_decision(t0, see.pos3, cmd, prm, "formation", 1.0, diag)
