@@ -71,6 +71,7 @@ class Fleet:
     def __init__(self, vehicles: Sequence[Vehicle], geo: GeoOrigin, wind: Wind = Wind(), clock: float = 0.0) -> None:
         self.vehicles = list(vehicles)
         self.t = clock  # the time the physics has reached
+        self.dropped_s = 0.0  # clock time skipped after stalls (not integrated): real time lost
         self.geo = geo
         self.controls = [PositionControl() for _ in self.vehicles]
         self._fdms = [self._load(i, v, wind) for i, v in enumerate(self.vehicles)]
@@ -118,6 +119,8 @@ class Fleet:
         steps = math.floor((now - self.t) * PHYSICS_HZ + 1e-6)
         if steps < 1:
             return
+        if steps > MAX_STEPS:
+            self.dropped_s += now - self.t - MAX_STEPS / PHYSICS_HZ
         self.t = now if steps > MAX_STEPS else self.t + steps / PHYSICS_HZ
         steps = min(steps, MAX_STEPS)
         h = steps / PHYSICS_HZ

@@ -4,13 +4,16 @@ ports, until SIGINT/SIGTERM or --duration.
 `swarm-sim bench [--vehicles N]` times the simulation loop instead (`sim_bridge.bench`).
 
 Prints one line `swarm-sim ready: N vehicles, ports A-B -> C-D` on stdout once every
-socket is bound, so a launcher can wait for it; events and the exit summary go to stderr.
+socket is bound, so a launcher can wait for it; events and the exit summary go to stderr, the
+summary's last line `swarm-sim: loop {JSON}` saying how well the loop kept real time
+(`Simulator.loop_stats`).
 Bad input is one line on stderr and exit code 2.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import signal
 import sys
@@ -149,6 +152,7 @@ def _main(argv: list[str] | None = None) -> int:
         sim.close()
     stats = ", ".join(f"{k} {v}" for k, v in sorted(sim.stats().items())) or "no traffic"
     print(f"swarm-sim: stopped ({stats})", file=sys.stderr, flush=True)
+    print(f"swarm-sim: loop {json.dumps(sim.loop_stats())}", file=sys.stderr, flush=True)
     return 0
 
 

@@ -3,14 +3,16 @@
 A single thread wakes for incoming datagrams (handled immediately, so setpoint timing is
 what the client sent) and on a 50 Hz tick (PX4's position-control rate), which flies the
 fleet up to the wall clock (JSBSim at 250 Hz, five steps a tick), checks contacts and
-emits the streams.
+emits the streams. It logs how well it keeps real time every 10 s and on exit (`loop_stats`).
 """
 
 from __future__ import annotations
 
+import json
 import math
 import selectors
 import time
+from array import array
 from collections import Counter
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -30,6 +32,7 @@ from sim_bridge.truth_log import TruthLog
 from sim_bridge.vehicle import Vehicle
 
 TICK_S = 0.02
+LOOP_WINDOW_S = 10.0  # how often run() logs how well it keeps real time
 
 
 def _params(personality: Personality, values: Mapping[str, float]) -> Params:
@@ -80,6 +83,10 @@ class Simulator:
         self.fleet = Fleet(self.vehicles, geo, Wind.from_heading(w.speed, w.from_deg, w.turbulence), clock=boot)
         self.contacts = ContactDetector(scenario.polygons(), scenario.vehicle.radius)
         self.contact_log: list[Contact] = []
+        self._tick_s = array("d")  # each tick's compute time, for loop_stats
+        self._late: list[float] = []  # monotonic times of ticks that came a whole period late
+        self._run_wall = (0.0, 0.0)  # monotonic start and end of run()
+        self._dropped0 = 0.0
 
     def _say_for(self, sysid: int) -> Callable[[str], None]:
         return lambda text: self._log(f"vehicle {sysid}: {text}")
@@ -111,6 +118,8 @@ class Simulator:
         for ep in self.endpoints:
             sel.register(ep.sock, selectors.EVENT_READ, ep)  # type: ignore[arg-type]
         start = next_tick = time.monotonic()
+        self._run_wall = (start, start)
+        window = (start, 0, 0, self.fleet.dropped_s)  # since when: ticks, late ticks, dropped physics
         try:
             while not self._stop:
                 for key, _ in sel.select(max(0.0, next_tick - time.monotonic())):
@@ -119,13 +128,22 @@ class Simulator:
                 if now < next_tick:
                     continue
                 self.tick(now)
+                self._tick_s.append(time.monotonic() - now)
+                if len(self._tick_s) == 1:  # the first tick catches up from boot: that gap is not the loop's
+                    self._dropped0 = self.fleet.dropped_s
+                    window = (*window[:3], self._dropped0)
                 next_tick += TICK_S
-                if next_tick < now:
+                if next_tick < now:  # a whole tick late: the loop could not keep up
+                    self._late.append(now)
                     next_tick = now + TICK_S
+                if now - window[0] >= LOOP_WINDOW_S:
+                    self._log("loop-window " + json.dumps(self._window_stats(window, now)))
+                    window = (now, len(self._tick_s), len(self._late), self.fleet.dropped_s)
                 if duration is not None and now - start >= duration:
                     break
         finally:
             sel.close()
+            self._run_wall = (start, time.monotonic())
 
     def tick(self, now: float) -> None:
         """Fly up to `now` (monotonic clock), crash what touched, send what is due."""
@@ -157,6 +175,31 @@ class Simulator:
         for ep in self.endpoints:
             total.update(ep.stats)
         return total
+
+    def _window_stats(self, since: tuple[float, int, int, float], end: float) -> dict[str, float]:
+        """The loop from `since` (a time, the tick and late-tick counts and dropped physics then) to `end`."""
+        t0, k0, late0, dropped0 = since
+        wall = end - t0
+        ticks = np.frombuffer(self._tick_s, dtype=float)[k0:]
+        if not len(ticks) or wall <= 0.0:
+            return {"t": round(time.time(), 2), "wall_s": round(wall, 2), "ticks": 0}
+        return {
+            "t": round(time.time(), 2),  # wall clock at the window's end, to line it up with the flight logs
+            "wall_s": round(wall, 2),
+            "real_time_factor": round(1.0 - (self.fleet.dropped_s - dropped0) / wall, 4),
+            "ticks": len(ticks),
+            "late_ticks": len(self._late) - late0,
+            "tick_ms_p50": round(float(np.percentile(ticks, 50)) * 1e3, 3),
+            "tick_ms_p99": round(float(np.percentile(ticks, 99)) * 1e3, 3),
+            "tick_ms_max": round(float(ticks.max()) * 1e3, 3),
+            "busy": round(float(ticks.sum()) / wall, 4),
+        }
+
+    def loop_stats(self) -> dict[str, float]:
+        """How well the last run() kept real time: physics time over wall time (below 1 only where stalls
+        were skipped), ticks a whole period late, each tick's wall time (compute, and waiting for a core
+        on a loaded machine) and the loop's busy share. run() logs the same every LOOP_WINDOW_S."""
+        return self._window_stats((self._run_wall[0], 0, 0, self._dropped0), self._run_wall[1])
 
     def close(self) -> None:
         if self.truth is not None:

@@ -45,7 +45,10 @@ from sim_bridge.sil.truth import TruthTail, read_truth, stack_rows
 
 SIM_READY_TIMEOUT_S = 30.0
 PROGRESS_S = 1.0  # how often the flight's progress is reported
-DRONES_READY_TIMEOUT_S = 60.0  # companions connected to their autopilots and waiting for a start
+# companions connected to their autopilots and waiting for a start: N interpreters import numpy, zenoh,
+# pymavlink, casadi and scikit-learn at once (about 3 CPU s each), so a large swarm needs longer on 2 cores
+DRONES_READY_TIMEOUT_S = 60.0
+DRONES_READY_S_PER_DRONE = 5.0
 POLL_S = 0.25
 
 
@@ -182,6 +185,7 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
             stdout_pipe=True,
         )  # fmt: skip
         _wait_ready(sim, opt.out / "logs" / "sim.log")
+        start_info["sim_ready_s"] = round(time.monotonic() - started, 2)
         for i in range(n):
             cfg_path = opt.out / "configs" / f"drone-{i}.toml"
             cfg_path.write_text(tomli_w.dumps(companion_config(opt, i)))
@@ -192,7 +196,9 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
                 opt.out / "logs" / f"companion-{i}.log",
             )
         with SwarmControl(opt.swarm_id, [zenoh_endpoint(opt, i) for i in range(n)]) as ctl:
-            outcome = start_swarm(ctl, opt, procs, start_info) or _watch_flight(opt, procs, truth_path, ctl, report)
+            outcome = start_swarm(ctl, opt, procs, start_info)
+            start_info["startup_s"] = round(time.monotonic() - started, 2)  # launch to every drone started
+            outcome = outcome or _watch_flight(opt, procs, truth_path, ctl, report)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: stop everything, still score what was flown
         outcome = "interrupted"
     finally:
@@ -205,6 +211,7 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
     metrics["outcome"] = outcome
     metrics["start"] = start_info
     metrics["wall_time_s"] = round(time.monotonic() - started, 1)
+    metrics["realtime"] = realtime_summary(opt.out / "logs", n)
     try:  # the plots must never cost the metrics
         metrics["report"] = str(write_report(opt.out / "report", track, sc, traces, metrics).relative_to(opt.out))
     except Exception as exc:  # noqa: BLE001
@@ -212,6 +219,83 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
         metrics["report_error"] = f"{exc.__class__.__name__}: {exc}"
     (opt.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
+
+
+def mission_window(logs: Path, n: int) -> tuple[float, float] | None:
+    """Wall-clock times between which every drone was in its mission phase (their flight logs' ticks)."""
+    firsts, lasts = [], []
+    for i in range(n):
+        ts = [r["t"] for r in _ticks(logs, i) if r.get("phase") == "mission"]
+        if not ts:
+            return None
+        firsts.append(ts[0])
+        lasts.append(ts[-1])
+    return (max(firsts), min(lasts)) if min(lasts) > max(firsts) else None
+
+
+def _ticks(logs: Path, i: int) -> list[dict]:
+    path = logs / f"drone-{i}-flight.jsonl"
+    if not path.exists():
+        return []
+    return [r for r in map(json.loads, path.read_text(encoding="utf-8").splitlines()) if r.get("kind") == "tick"]
+
+
+def realtime_summary(logs: Path, n: int) -> dict:
+    """Did the swarm keep real time: the companions' deadline misses and tick work (read + decide + send,
+    from their flight logs) over the whole run and in the mission phase; the simulator's loop over the
+    whole run and over its 10 s windows inside the window in which every drone flew its mission."""
+    ticks = misses = mission_ticks = mission_misses = overruns = 0
+    work_ms: list[float] = []
+    worst = (0.0, -1)
+    for i in range(n):
+        tick = _ticks(logs, i)
+        mission = [r for r in tick if r.get("phase") == "mission"]
+        drone_misses = tick[-1]["deadline_misses"] if tick else 0
+        ticks, misses = ticks + len(tick), misses + drone_misses
+        if mission:
+            mission_ticks += len(mission)
+            mission_misses += mission[-1]["deadline_misses"] - mission[0]["deadline_misses"]
+        work_ms += [r["read_ms"] + r["decide_ms"] + r["send_ms"] for r in mission]
+        overruns += sum(r["decide_ms"] > 100.0 for r in mission)
+        if tick and drone_misses / len(tick) > worst[0]:
+            worst = (drone_misses / len(tick), i)
+    pct = lambda k, m: round(100.0 * m / k, 3) if k else None  # noqa: E731
+    q = np.percentile(work_ms, [50, 99]) if work_ms else [math.nan, math.nan]
+    companion = {
+        "ticks": ticks,
+        "deadline_misses": misses,
+        "miss_pct": pct(ticks, misses),
+        "mission_ticks": mission_ticks,
+        "mission_misses": mission_misses,
+        "mission_miss_pct": pct(mission_ticks, mission_misses),
+        "worst_drone": worst[1],
+        "worst_drone_miss_pct": round(100.0 * worst[0], 3),
+        "decide_over_period": overruns,
+        "tick_ms_p50": round(float(q[0]), 3),
+        "tick_ms_p99": round(float(q[1]), 3),
+    }
+    whole, windows = None, []
+    sim_log = logs / "sim.log"
+    for line in sim_log.read_text(errors="replace").splitlines() if sim_log.exists() else []:
+        if line.startswith("swarm-sim: loop "):
+            whole = json.loads(line.removeprefix("swarm-sim: loop "))
+        elif line.startswith("swarm-sim: loop-window "):
+            windows.append(json.loads(line.removeprefix("swarm-sim: loop-window ")))
+    span = mission_window(logs, n)
+    inside = [w for w in windows if span and w.get("ticks") and span[0] <= w["t"] - w["wall_s"] and w["t"] <= span[1]]
+    mission_sim = None
+    if inside:
+        wall = sum(w["wall_s"] for w in inside)
+        mission_sim = {
+            "windows": len(inside),
+            "wall_s": round(wall, 1),
+            "real_time_factor": round(sum(w["real_time_factor"] * w["wall_s"] for w in inside) / wall, 4),
+            "late_ticks": sum(w["late_ticks"] for w in inside),
+            "late_pct": round(100.0 * sum(w["late_ticks"] for w in inside) / sum(w["ticks"] for w in inside), 3),
+            "busy": round(sum(w["busy"] * w["wall_s"] for w in inside) / wall, 4),
+            "tick_ms_p99_worst_window": max(w["tick_ms_p99"] for w in inside),
+        }
+    return {"companion": companion, "sim": whole, "sim_mission": mission_sim, "mission_window": span}
 
 
 def _dead(procs: ProcessGroup) -> str | None:
@@ -250,6 +334,7 @@ def _watch_flight(
 def start_swarm(ctl: SwarmControl, opt: SilOptions, procs: ProcessGroup, info: dict) -> str | None:
     """`swarm-ctl start` for the whole swarm once every drone waits for it; why not, or None when all accepted."""
     n = opt.scenario.swarm.drones
+    limit = max(DRONES_READY_TIMEOUT_S, DRONES_READY_S_PER_DRONE * n)
     t0 = time.monotonic()
     while True:
         statuses = ctl.status(timeout=1.0)
@@ -257,9 +342,9 @@ def start_swarm(ctl: SwarmControl, opt: SilOptions, procs: ProcessGroup, info: d
             break
         if (dead := _dead(procs)) is not None:
             return dead
-        if time.monotonic() - t0 > DRONES_READY_TIMEOUT_S:
+        if time.monotonic() - t0 > limit:
             seen = {i: s.phase for i, s in statuses.items()}
-            return f"drones not ready to start within {DRONES_READY_TIMEOUT_S:.0f} s (phases: {seen})"
+            return f"drones not ready to start within {limit:.0f} s (phases: {seen})"
         time.sleep(POLL_S)
     info["ready_s"] = round(time.monotonic() - t0, 2)
     t1 = time.monotonic()
