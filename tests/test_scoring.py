@@ -58,3 +58,26 @@ def test_close_pair_and_wall_contact_are_collisions() -> None:
     assert m["collisions"] == 2
     assert m["min_separation_m"] < 0.4 and m["min_obstacle_clearance_m"] < 0.0
     assert m["mean_formation_error_m"] is None, "no controller trace, no formation error"
+
+
+def test_steady_formation_error_skips_the_form_up_and_the_file_but_not_a_formation_never_formed() -> None:
+    sc = load_scenario(SCENARIO_DIR / "open-field.toml").with_drones(3)
+    slots = sc.offsets()
+    t = np.arange(0, 30.0, 0.05)
+    pos = np.zeros((len(t), 3, 3))
+    for i in range(3):
+        pos[:, i, 0] = -7.0 + t + slots[i, 0]
+        pos[:, i, 1] = 3.0 + slots[i, 1]
+    tick = np.arange(0, 30.0, 0.1)
+    filing = (tick >= 15.0) & (tick < 17.0)  # every controller says single file for 2 s
+    traces = [ControllerTrace(1000.0 + tick, np.where(filing, 0.0, 1.0), filing, 1.0)] * 3  # _track's clock
+    track = _track(pos)
+    track.position[t < 10.0, 0, 1] += 0.9  # still forming up
+    track.position[(t >= 17.0) & (t < 20.5), 1, 0] -= 0.6  # re-forming after the file
+    m = score(track, sc, "test", traces)
+    assert m["mean_formation_error_m"] > 0.05
+    assert m["steady_formation_error_m"] < 1e-9, "form-up, file and re-forming are not steady flight"
+
+    track.position[:, 2, 1] += 0.9  # drone 2 never reaches its slot
+    m = score(track, sc, "test", traces)
+    assert m["steady_formation_error_m"] > 0.25, "a formation never formed is not excused"

@@ -10,7 +10,13 @@ Definitions, all in the shared ENU frame over the horizontal plane:
 - acceleration cost: Gamma = (1/n) sum_i sum_k |u_i(k)|^2, u from the velocity
   resampled at the control step tau;
 - formation error: mean of |p_i - p*_i|, p*_i the reference of the mode and kappa the
-  drone's own controller reported in its flight log at that time.
+  drone's own controller reported in its flight log at that time;
+- steady formation error: the same mean over the steady samples only (the thesis'
+  "steady-state" error of its swarm-size study): every drone's controller reports
+  formation mode at kappa 1, at least STEADY_SETTLE_S into the mission (the form-up from
+  the start positions) and STEADY_REFORM_S after any drone last flew single file (the
+  file re-assembling into the shape). Fixed times, so a swarm that never forms up is
+  not excused.
 """
 
 from __future__ import annotations
@@ -29,6 +35,8 @@ from sim_bridge.sil.truth import TruthTrack
 
 MOVING_MPS = 0.05
 ERROR_STEP_S = 0.1
+STEADY_SETTLE_S = 10.0
+STEADY_REFORM_S = 4.0  # a 5-drone file at 1 m gaps closes up at v_max - v_ref = 0.5 m/s in about 4 s
 
 
 @dataclass(frozen=True)
@@ -157,12 +165,21 @@ def formation_error_series(
     return out
 
 
-def formation_errors(
-    track: TruthTrack, scenario: Scenario, traces: list[ControllerTrace | None], a: int, b: int, d_ref: float
-) -> np.ndarray:
-    """|p_i - p*_i| for every drone and mission sample where its controller's mode is known."""
-    series = formation_error_series(track, scenario, traces, a, b, d_ref)
-    return np.concatenate([e for _, e in series]) if series else np.zeros(0)
+def steady(track: TruthTrack, traces: list[ControllerTrace | None], k: int, a: int) -> bool:
+    """Whether sample k of a mission starting at sample a is steady formation flight (module docstring)."""
+    t = float(track.t[k])
+    if t - float(track.t[a]) < STEADY_SETTLE_S:
+        return False
+    for tr in traces:
+        if tr is None:
+            return False
+        said = tr.at(t)
+        if said is None or said[1] or abs(said[0] - 1.0) > 1e-9:
+            return False
+        recent = (tr.t > t - STEADY_REFORM_S) & (tr.t <= t)
+        if tr.tailgating[recent].any():
+            return False
+    return True
 
 
 def order_series(track: TruthTrack, a: int, b: int) -> np.ndarray:
@@ -205,6 +222,7 @@ def score(
         "mean_order": math.nan,
         "mean_speed_mps": math.nan,
         "mean_formation_error_m": math.nan,
+        "steady_formation_error_m": math.nan,
         "acceleration_cost": math.nan,
         "travel_time_s": float(track.t[b] - track.t[a]) if reached else math.nan,
         "reached_goal": bool(reached),
@@ -220,7 +238,10 @@ def score(
         vs = _resample(track, a, b, tau)
         u = np.diff(vs, axis=0) / tau
         metrics["acceleration_cost"] = float((u**2).sum() / n)
-        errs = formation_errors(track, scenario, traces, a, b, d_ref)
-        if len(errs):
-            metrics["mean_formation_error_m"] = float(errs.mean())
+        series = formation_error_series(track, scenario, traces, a, b, d_ref)
+        if series:
+            metrics["mean_formation_error_m"] = float(np.concatenate([e for _, e in series]).mean())
+        calm = [e for k, e in series if steady(track, traces, k, a)]
+        if calm:
+            metrics["steady_formation_error_m"] = float(np.concatenate(calm).mean())
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in metrics.items()}
