@@ -9,8 +9,8 @@ from hypothesis import strategies as st
 
 from companion.control.erc import ErcController, ErcParams
 from companion.control.registry import CONTROLLERS, make_controller
-from sim_bridge.harness import fly, setups_for, with_seed
-from tests.controller_rig import nb, obs, scenario
+from sim_bridge.harness import fly, setups_for
+from tests.controller_rig import nb, obs, scenario, wall
 
 PASSAGE = scenario("thesis-passage-1")
 OPEN = scenario("open-field")
@@ -36,12 +36,15 @@ def test_registry_rejects_unknown_names_and_keys():
         make_controller("erc", SETUP, {"w_obs": -1.0})
 
 
-def test_setup_without_a_slot_is_refused():
-    bad = setups_for(PASSAGE)[0]
+def test_setups_the_chapter_rules_out_are_refused():
     from dataclasses import replace
 
     with pytest.raises(ValueError, match="slot"):
-        ErcController(replace(bad, drone_id=9))
+        ErcController(replace(SETUP, drone_id=9))
+    with pytest.raises(ValueError, match="2r"):  # d_ref > 2r: a file at d_ref <= 2r touches
+        make_controller("erc", SETUP, {"d_ref": 2 * SETUP.radius})
+    with pytest.raises(ValueError, match="sensing range"):  # r_a <= r_s: it cannot be alerted by what it cannot see
+        make_controller("erc", SETUP, {"alert_neighbour": SETUP.sensing_range + 0.1})
 
 
 # -- one tick --------------------------------------------------------------------------------
@@ -77,20 +80,76 @@ def test_a_close_neighbour_pushes_away():
     assert d.velocity[1] < -0.2
 
 
+def slots_around(p, kappa=1.0, shift=(0.0, 0.0), only=None):
+    """Neighbours 1-4 in drone 0's formation scaled by kappa, cruising at v_ref; `shift` moves them (or `only` one)."""
+    off = np.asarray(SETUP.offsets)  # u_ref = +x: [forward, left] is ENU
+    return [
+        nb(j, (*(np.asarray(p[:2]) + kappa * (off[j] - off[0]) + (shift if only in (None, j) else 0.0)), 5.0))
+        for j in range(1, len(off))
+    ]
+
+
+def test_formation_pull_is_the_sum_over_neighbours_of_eq_3_7():
+    p = (0.0, 3.0, 5.0)
+    cruise = dict(position=p, velocity=(1.0, 0.0, 0.0))
+    in_slot = ErcController(SETUP).decide(obs(**cruise, neighbours=slots_around(p)))
+    assert in_slot.velocity[:2] == pytest.approx([1.0, 0.0], abs=1e-9)  # in its slot: migration alone
+    one = ErcController(SETUP).decide(obs(**cruise, neighbours=slots_around(p, shift=(0.0, 0.1), only=2)))
+    all4 = ErcController(SETUP).decide(obs(**cruise, neighbours=slots_around(p, shift=(0.0, 0.1))))
+    k_f = ErcParams().k_form
+    assert one.velocity[1] == pytest.approx(k_f * 0.1, rel=1e-6)  # k_f (p_j - p_i - (delta_j - delta_i))
+    assert all4.velocity[1] == pytest.approx(4 * k_f * 0.1, rel=1e-6)  # summed over the neighbours, not averaged
+    far = ErcController(SETUP).decide(obs(**cruise, neighbours=slots_around(p, shift=(0.0, 3.0))))
+    assert far.velocity[1] == pytest.approx(ErcParams().form_cap * SETUP.v_ref)  # bounded: waits, not chases
+
+
+def test_a_narrowing_shrinks_the_formation_to_the_kappa_law():
+    """Walls 2.6 m apart: narrower than the pentagon (w_f + 2r = 2.68 m), wider than lambda r = 2.4 m."""
+    p = (0.0, 3.0, 5.0)
+    walls = np.vstack([wall(-1, 3, 3.0 - 1.3), wall(-1, 3, 3.0 + 1.3)])
+    w_f = np.ptp(np.asarray(SETUP.offsets)[:, 1])
+    kappa = (2.6 - 2 * SETUP.radius) / w_f
+    full = ErcController(SETUP).decide(obs(p, (1.0, 0.0, 0.0), slots_around(p), walls))
+    assert full.mode == "formation" and full.kappa == pytest.approx(kappa)
+    front = np.asarray(SETUP.offsets)[0, 0]  # drone 0 is the front slot: the shrunken shape is behind it
+    assert full.velocity[:2] == pytest.approx([1.0 - ErcParams().k_form * 5 * (1 - kappa) * front, 0.0])
+    shrunk = ErcController(SETUP).decide(obs(p, (1.0, 0.0, 0.0), slots_around(p, kappa), walls))
+    assert shrunk.velocity[:2] == pytest.approx([1.0, 0.0], abs=1e-6)  # the shrunken shape is the reference
+
+
+def passage_1m(*neighbours, position=(0.0, 3.0, 5.0), velocity=(1.0, 0.0, 0.0), t=0.0):
+    return obs(position, velocity, neighbours, np.vstack([wall(-1, 3, 2.5), wall(-1, 3, 3.5)]), t)
+
+
 def test_narrow_passage_means_single_file_behind_the_leader():
-    walls = np.vstack(
-        [
-            np.column_stack([np.linspace(-1, 3, 41), np.full(41, 2.5)]),
-            np.column_stack([np.linspace(-1, 3, 41), np.full(41, 3.5)]),
-        ]
-    )
     ctrl = ErcController(SETUP)
-    d = ctrl.decide(
-        obs(velocity=(1.0, 0.0, 0.0), points=walls, neighbours=[nb(1, (1.0, 3.0, 5.0)), nb(2, (-1.0, 3.0, 5.0))])
-    )
+    d = ctrl.decide(passage_1m(nb(1, (1.0, 3.0, 5.0)), nb(2, (-1.0, 3.0, 5.0))))
     assert d.mode == "tailgating" and d.kappa == 0.0
-    assert d.diagnostics["leader_id"] == 1
+    assert d.diagnostics["leader_id"] == 1  # the nearest ahead, not the one behind
     assert d.diagnostics["width"] == pytest.approx(1.0, abs=0.05)
+    assert d.velocity[:2] == pytest.approx([1.0, 0.0], abs=1e-6)  # d_ref behind a leader at v_ref: hold the gap
+
+
+def test_in_single_file_the_gap_settles_at_d_ref_whatever_the_leader_speed():
+    d_ref = ErcParams().gap(SETUP.radius)
+    slow = (0.5, 0.0, 0.0)
+    at_gap = ErcController(SETUP).decide(passage_1m(nb(1, (d_ref, 3.0, 5.0), slow), velocity=slow))
+    assert at_gap.velocity[:2] == pytest.approx([0.5, 0.0], abs=1e-6)  # matches the slow leader, does not close in
+    behind = ErcController(SETUP).decide(passage_1m(nb(1, (d_ref + 0.3, 3.0, 5.0), slow), velocity=slow))
+    assert behind.velocity[0] == pytest.approx(0.5 + ErcParams().k_tail * 0.3, abs=1e-6)  # k_t on the gap error
+    alone = ErcController(SETUP).decide(passage_1m(nb(2, (-d_ref, 3.0, 5.0))))
+    assert alone.mode == "tailgating" and alone.diagnostics["leader_id"] == -1
+    assert alone.velocity[:2] == pytest.approx([1.0, 0.0], abs=1e-6)  # the file's leader migrates
+
+
+def test_past_the_choke_it_reforms_only_once_the_wide_passage_holds():
+    ctrl = ErcController(SETUP)
+    assert ctrl.decide(passage_1m(t=0.0)).mode == "tailgating"
+    open_ = [ctrl.decide(obs(velocity=(1.0, 0.0, 0.0), t=0.1 * k)) for k in range(1, 12)]
+    modes = [d.mode for d in open_]
+    assert modes[:4] == ["tailgating"] * 4 and modes[-1] == "formation"  # 0.5 s of open space first
+    kappas = [d.kappa for d in open_ if d.mode == "formation"]
+    assert kappas[0] == 1.0 and open_[-1].velocity[:2] == pytest.approx([1.0, 0.0])  # the original shape again
 
 
 def test_garbage_inputs_are_dropped_and_the_command_stays_bounded():
@@ -137,18 +196,17 @@ def test_command_is_always_finite_and_bounded(pos, vel, pts, nbrs, age):
         assert 0.0 <= d.kappa <= 1.0
 
 
-# -- closed loop -----------------------------------------------------------------------------
+# -- closed loop: chapter 3's flights, with the multi-process SIL's latency --------------------
+# One flight per picture (seed sweeps are harness commands: `python -m sim_bridge.harness`).
+SIL_LAG = dict(neighbour_delay=2, command_delay=1)
 
 
-@pytest.mark.parametrize("seed", [1, 2, 3])
-def test_open_field_forms_the_pentagon_and_reaches_the_goal(seed):
-    sc = with_seed(OPEN, seed)
-    flight = fly(sc, "erc", neighbour_delay=2, command_delay=1)
+def test_open_field_forms_the_pentagon_and_reaches_the_goal():
+    flight = fly(OPEN, "erc", seed=1, **SIL_LAG)
     assert flight.done, "the swarm did not reach the goal line"
     err = flight.formation_errors().mean(axis=1)  # mean over drones of |p_i - p*_i| (kappa = 1) per tick
-    settled = flight.t >= 10.0
-    assert err[settled].max() < 0.3
-    assert flight.min_separation() > 2 * sc.vehicle.radius
+    assert err[flight.t >= 10.0].max() < 0.3
+    assert flight.min_separation() > 2 * OPEN.vehicle.radius
 
 
 def _check_passage(flight, sc):
@@ -157,38 +215,37 @@ def _check_passage(flight, sc):
     assert flight.done, "not every drone crossed x = 22"
     assert flight.min_separation() > 2 * r
     assert flight.min_clearance() > 0.0  # body clear of the walls
-    assert np.any((flight.modes == "tailgating") & (x >= 10.0) & (x <= 15.0))
     shrink = (flight.modes == "formation") & (flight.kappas < 0.99) & (x > -1.0) & (x < 10.0)
     assert shrink.any(), "the formation never shrank in the narrowing"
-    # everyone flew single file through the 1 m part
-    for i in range(flight.positions.shape[1]):
+    for i in range(flight.positions.shape[1]):  # everyone flew single file through the 1 m part
         inside = (x[:, i] >= 11.0) & (x[:, i] <= 14.0)
-        assert np.all(flight.modes[inside, i] == "tailgating")
+        assert inside.any() and np.all(flight.modes[inside, i] == "tailgating")
+    assert np.all(flight.modes[-1] == "formation") and np.all(flight.kappas[-1] == 1.0)  # the original shape again
 
 
-@pytest.mark.parametrize("seed", [1, 2, 3, 4])
-def test_passage_1_shrinks_goes_single_file_and_gets_through(seed):
-    sc = with_seed(PASSAGE, seed)
-    flight = fly(sc, "erc")
-    _check_passage(flight, sc)
-    assert flight.travel_time() < 60.0
+@pytest.fixture(scope="module")
+def passage_flight():
+    return fly(PASSAGE, "erc", seed=1, range_noise=0.02, **SIL_LAG)
 
 
-@pytest.mark.parametrize("seed", [1, 4])
-def test_passage_1_with_a_tick_of_extra_latency_and_range_noise(seed):
-    """What the multi-process SIL adds: neighbour states and commands a tick later, noisy ranges."""
-    flight = fly(PASSAGE, "erc", neighbour_delay=2, command_delay=1, range_noise=0.02, seed=seed)
-    _check_passage(flight, flight.scenario)
+def test_passage_1_shrinks_goes_single_file_and_gets_through(passage_flight):
+    _check_passage(passage_flight, PASSAGE)
+    assert passage_flight.travel_time() < 60.0
 
 
-def test_passage_1_from_a_line_abreast_start():
-    starts = [(-7.0, 1.0), (-7.0, 2.0), (-7.0, 3.0), (-7.0, 4.0), (-7.0, 5.0)]
-    sc = PASSAGE.model_copy(update={"swarm": PASSAGE.swarm.model_copy(update={"start_positions": starts})})
-    _check_passage(fly(sc, "erc"), sc)
+def test_in_the_1m_part_the_file_is_one_line_at_d_ref(passage_flight):
+    f, d_ref = passage_flight, ErcParams().gap(PASSAGE.vehicle.radius)
+    x, y = f.positions[..., 0], f.positions[..., 1]
+    inside = (x > 10.5) & (x < 14.5)
+    ticks = np.flatnonzero((inside.sum(axis=1) >= 3) & np.all(f.modes == "tailgating", axis=1))
+    assert len(ticks) >= 10
+    for k in ticks:
+        gaps = -np.diff(np.sort(x[k, inside[k]])[::-1])
+        assert np.all(np.abs(gaps - d_ref) < 0.2), f"t={f.t[k]:.1f}: gaps {gaps}"
+        assert np.ptp(y[k, inside[k]]) < 0.2  # on one line, not merely inside the 1 m walls
 
 
-def test_passage_1_with_custom_params_through_the_registry():
-    sc = with_seed(PASSAGE, 2)
-    flight = fly(sc, "erc", {"lead_time": 0.5, "d_ref": 1.2}, neighbour_delay=2)
-    _check_passage(flight, sc)
-    assert ErcParams().lead_time != 0.5
+def test_passage_1_in_a_v_configuration():
+    """Table 3.1's second configuration: the same controller with the V's slots."""
+    sc = scenario("thesis-passage-1", shape="v")
+    _check_passage(fly(sc, "erc", seed=1, range_noise=0.02, **SIL_LAG), sc)

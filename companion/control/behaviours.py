@@ -175,9 +175,12 @@ class BehaviourTuning(AltitudeHold):
     horizon_steps: int = Field(default=15, ge=1, le=200, description="predicted trajectory length")
     horizon_dt: float = Field(default=0.1, gt=0.0, description="predicted trajectory step, s")
 
-    def alert_radii(self, radius: float) -> tuple[float, float]:
-        """(obstacle, drone) alert radii r_a, m."""
-        return self.alert_obstacle or 3.0 * radius, self.alert_neighbour or 4.0 * radius
+    def alert_radii(self, radius: float, sensing_range: float) -> tuple[float, float]:
+        """(obstacle, drone) alert radii r_a, m; ValueError past the sensing radius (r_a <= r_s, both chapters)."""
+        alerts = self.alert_obstacle or 3.0 * radius, self.alert_neighbour or 4.0 * radius
+        if max(alerts) > sensing_range:
+            raise ValueError(f"alert radii {alerts} m exceed the sensing range {sensing_range} m")
+        return alerts
 
 
 @dataclass(frozen=True)

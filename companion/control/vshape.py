@@ -101,7 +101,7 @@ class VshapeController:
         self.slots = offsets_enu(offsets, u_ref)
         self.leader = vshape_leader(offsets)
         self.sides = wing_sides(offsets, self.leader)
-        self.alerts = self.params.alert_radii(setup.radius)
+        self.alerts = self.params.alert_radii(setup.radius, setup.sensing_range)
         self._last_t: float | None = None
 
     def same_wing(self, j: int) -> bool:

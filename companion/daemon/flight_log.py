@@ -7,6 +7,7 @@ being written.
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -15,10 +16,14 @@ import numpy as np
 
 
 def _plain(value: Any) -> Any:
+    """JSON-ready: floats to 4 decimals (non-finite: null), arrays to lists. Python scalars first and
+    math.isfinite: a tick's line has dozens of floats, and np.isfinite on a scalar costs a ufunc call."""
+    if isinstance(value, float):  # np.float64 too (a float subclass)
+        return round(float(value), 4) if math.isfinite(value) else None
     if isinstance(value, np.ndarray):
-        return [round(float(x), 4) for x in value.ravel()]
-    if isinstance(value, (np.floating, float)):
-        return round(float(value), 4) if np.isfinite(value) else None
+        return [round(x, 4) for x in value.ravel().astype(float).tolist()]
+    if isinstance(value, np.floating):
+        return round(float(value), 4) if math.isfinite(value) else None
     if isinstance(value, np.integer):
         return int(value)
     if isinstance(value, dict):

@@ -133,6 +133,7 @@ class Companion:
         self._stop = threading.Event()
         # the hold/land distance past the goal line when neighbours are not all there yet
         self._goal_margin = formation_depth(self.setup.offsets) + 2.0
+        self._plan_dump: tuple[CompanionConfig | None, dict, dict] = (None, {}, {})
 
     # --- lifecycle -------------------------------------------------------------------------
     def _enter(self, phase: Phase, why: str = "") -> None:
@@ -377,6 +378,7 @@ class Companion:
         """The snapshot a status query gets until the next tick."""
         last = self._last
         heard = time.monotonic() - tel.heartbeat_at
+        mission, formation = self._plan()
         status = DroneStatus(
             swarm=self.cfg.swarm.id,
             drone=self.cfg.drone_id,
@@ -397,10 +399,18 @@ class Companion:
             ticks=self.ticks,
             bus=self.bus.counters(),
             control=self.control.counters(),
-            mission={**self.cfg.mission.model_dump(), "direction": list(self.cfg.mission.direction)},
-            formation=self.cfg.formation.model_dump(exclude_none=True),
+            mission=mission,
+            formation=formation,
         )
         self.control.set_status(encode(status))
+
+    def _plan(self) -> tuple[dict, dict]:
+        """The mission and formation as a status reports them, dumped once per plan (a replan replaces cfg)
+        rather than every tick."""
+        if self._plan_dump[0] is not self.cfg:
+            mission = {**self.cfg.mission.model_dump(), "direction": list(self.cfg.mission.direction)}
+            self._plan_dump = (self.cfg, mission, self.cfg.formation.model_dump(exclude_none=True))
+        return self._plan_dump[1], self._plan_dump[2]
 
     def _virtual_points(self, position: np.ndarray) -> np.ndarray:
         """What a range sensor would see of the virtual obstacles (a rehearsal passage in an open field)."""

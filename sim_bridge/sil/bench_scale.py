@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import os
 import re
 import subprocess
@@ -27,14 +28,18 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+import tomli_w
+
 from companion.errors import UserError, run_cli
+from companion.scenario import load_scenario
+from sim_bridge.sil.cli import resolve_scenario
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 PAGE = os.sysconf("SC_PAGE_SIZE")
 SAMPLE_S = 1.0
 THREAD_SAMPLE_EVERY = 3  # thread-level breakdown every third sample: thousands of /proc files at N = 50
 COLUMNS = (
-    "drones", "controller", "success", "outcome", "mission_miss_pct", "miss_pct", "worst_drone_miss_pct",
+    "drones", "controller", "formation", "bus", "range_m", "success", "outcome", "mission_miss_pct", "miss_pct", "worst_drone_miss_pct",
     "tick_ms_p50", "tick_ms_p99", "sim_rtf", "sim_late_pct", "sim_busy", "sim_tick_ms_p99", "cpu_total_pct",
     "cpu_sim_pct", "cpu_companion_mean_pct", "rss_total_mb", "startup_s", "travel_time_s", "load_before", "load_after",
 )  # fmt: skip
@@ -70,6 +75,8 @@ def _role(pid: int) -> str:
         return "companion"
     if "sim_bridge.sil.cli" in text:
         return "launcher"
+    if "companion.bus.router" in text:
+        return "router"
     return "other"  # e.g. gcc compiling the PRC solver on a cold cache
 
 
@@ -147,20 +154,51 @@ class TreeSampler:
         return {k: 100.0 * (v1[k] - v0.get(k, 0.0)) / dt for k in v1}
 
 
+def grid_scenario(path: Path, n: int, out: Path) -> Path:
+    """The scenario flown by n drones in a grid at its formation spacing, starting in their slots.
+
+    The bundled shapes keep their size as n grows (a pentagon is a ring of radius `spacing`: at 20
+    drones its slots are 0.38 m apart, less than two radii), so at scale a flight would fail by
+    geometry, not by time. Rows of ceil(sqrt(n)) across the travel direction, one spacing apart, and
+    starts in the slots (around the scenario's start centre) make the flight a test of keeping the
+    formation in real time, not of forming up 50 drones from a random scatter."""
+    sc = load_scenario(path)
+    cols = math.ceil(math.sqrt(n))
+    d = sc.formation.spacing
+    slots = [[-(k // cols) * d, ((cols - 1) / 2 - k % cols) * d] for k in range(n)]  # [forward, left]
+    ux, uy = sc.mission.u_ref
+    cx, cy = sc.swarm.start_center
+    starts = [[cx + f * ux - left * uy, cy + f * uy + left * ux] for f, left in slots]
+    data = sc.model_dump(exclude_none=True)
+    data["name"] = f"{sc.name}-grid-{n}"
+    data["formation"] = {"shape": "custom", "spacing": d, "offsets": slots}
+    data["swarm"] = {**data["swarm"], "drones": n, "start_positions": starts}
+    data["swarm"].pop("start_spread", None)
+    data["mission"]["direction"] = list(data["mission"]["direction"])
+    target = out / f"{data['name']}.toml"
+    target.write_text(tomli_w.dumps(data))
+    load_scenario(target)  # as swarm-sil run will: a mistake here is ours
+    return target
+
+
 def _load() -> str:
     return " ".join(Path("/proc/loadavg").read_text().split()[:3])
 
 
 def fly(n: int, args: argparse.Namespace, out: Path) -> tuple[dict, dict]:
     """One `swarm-sil run` with n drones; its row and the CPU breakdown by (role, thread)."""
+    out.mkdir(parents=True, exist_ok=True)
+    scenario = resolve_scenario(args.scenario)
+    if args.formation == "grid":
+        scenario = grid_scenario(scenario, n, out.parent)
     cmd = [
-        sys.executable, "-m", "sim_bridge.sil.cli", "run", args.scenario, "--drones", str(n),
+        sys.executable, "-m", "sim_bridge.sil.cli", "run", str(scenario), "--drones", str(n),
         "--controller", args.controller, "--out", str(out),
         "--mavlink-base-port", str(args.mavlink_base_port), "--zenoh-base-port", str(args.zenoh_base_port),
+        "--bus", args.bus, *(["--neighbour-range", str(args.neighbour_range)] if args.neighbour_range else []),
         *(["--timeout", str(args.timeout)] if args.timeout else []), *args.extra,
     ]  # fmt: skip
     load_before = _load()
-    out.mkdir(parents=True, exist_ok=True)
     with (out.parent / f"{out.name}.log").open("w") as log:
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
         sampler = TreeSampler(proc.pid)
@@ -172,7 +210,14 @@ def fly(n: int, args: argparse.Namespace, out: Path) -> tuple[dict, dict]:
             proc.terminate()  # the launcher stops its children and still writes its metrics
             proc.wait()
             raise
-    row: dict = {"drones": n, "controller": args.controller, "load_before": load_before, "load_after": _load()}
+    row: dict = {
+        "drones": n,
+        "controller": args.controller,
+        "bus": args.bus,
+        "range_m": args.neighbour_range,
+        "load_before": load_before,
+        "load_after": _load(),
+    }
     metrics_path = out / "metrics.json"
     if not metrics_path.exists():
         return {**row, "success": False, "outcome": f"no metrics.json (exit {proc.returncode})"}, {}
@@ -220,6 +265,15 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--controller", default="prc")
     ap.add_argument("--scenario", default="open-field")
     ap.add_argument("--out", type=Path, default=None, help="default runs/bench-scale-<controller>-<time>")
+    ap.add_argument(
+        "--formation",
+        choices=("grid", "scenario"),
+        default="grid",
+        help="grid (default: rows at the scenario's spacing, starting in the slots; see grid_scenario) or"
+        " the scenario's own shape and starts",
+    )
+    ap.add_argument("--bus", default="mesh", help="mesh or router (swarm-sil run --bus)")
+    ap.add_argument("--neighbour-range", type=float, default=None, help="swarm-sil run --neighbour-range, m")
     ap.add_argument("--timeout", type=float, default=None, help="per flight, s (default: the scenario's)")
     ap.add_argument("--mavlink-base-port", type=int, default=24540)
     ap.add_argument("--zenoh-base-port", type=int, default=27447)
@@ -236,7 +290,7 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
 
 def _main(argv: list[str] | None = None) -> int:
     args = _parse(argv)
-    out = args.out or Path("runs") / f"bench-scale-{args.controller}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = args.out or Path("runs") / f"bench-scale-{args.controller}-{args.bus}-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
     rows, notes = [], []
     for n in args.sizes:

@@ -1,7 +1,8 @@
 """`swarm-sil run`: the simulator plus one companion process per drone, watched and scored.
 
 The launcher writes one companion config per drone (MAVLink on the PX4 SITL port of
-its vehicle, Zenoh peers on loopback with explicit endpoints), starts `swarm-sim`,
+its vehicle, Zenoh peers on loopback with explicit endpoints, or clients of one router:
+`BUSES`), starts `swarm-sim`,
 waits for its ready line, starts the companions, and, as `swarm-ctl start` would, waits
 until every drone reports wait_start and starts them all at once. It then watches the
 ground-truth log until every drone is past the goal line, a collision happens, a process
@@ -13,6 +14,7 @@ from __future__ import annotations
 import collections
 import json
 import math
+import os
 import signal
 import socket
 import subprocess
@@ -50,6 +52,15 @@ PROGRESS_S = 1.0  # how often the flight's progress is reported
 DRONES_READY_TIMEOUT_S = 60.0
 DRONES_READY_S_PER_DRONE = 5.0
 POLL_S = 0.25
+# The simulator stands in for N autopilots, each on its own board: the companions it serves share its
+# cores here and must not starve it (a stalled loop skips physics and times out offboard links). It
+# runs at this niceness when the launcher may raise priority (root or CAP_SYS_NICE), else as usual.
+SIM_NICE = -10
+# Companions are started a few at a time: each interpreter imports for seconds of CPU before its first
+# tick, and N of them at once starve the simulator and the companions already flying. The next one
+# starts when one of those booting says its first phase change (it hears its autopilot), or after BOOT_WAIT_S.
+BOOTING_AT_ONCE = max(1, os.cpu_count() or 1)
+BOOT_WAIT_S = 20.0
 
 
 @dataclass(frozen=True)
@@ -73,6 +84,15 @@ class SilOptions:
     zenoh_base_port: int = 17447
     timeout_s: float | None = None
     swarm_id: str = "sil"
+    bus: str = "mesh"  # mesh: every peer connects to every other; router: clients of one router (see BUSES)
+    neighbour_range_m: float | None = None  # the companions' zenoh.neighbour_range_m (None: every drone heard)
+
+
+# How the companions' Zenoh sessions meet. mesh: peers with explicit endpoints to each other, as in the
+# field without a router (each state sample goes out on N-1 links from the publisher). router: one
+# `companion.bus.router` process on zenoh base port + N, every drone its client (one link per drone;
+# the router fans out in Rust), as the README's router deployment.
+BUSES = ("mesh", "router")
 
 
 def _check_port_free(kind: int, port: int, flag: str) -> None:
@@ -89,23 +109,39 @@ def _check_port_free(kind: int, port: int, flag: str) -> None:
 
 
 def zenoh_endpoint(opt: SilOptions, drone_id: int) -> str:
+    """Drone `drone_id`'s listening endpoint (mesh); drone id N is the router's port (router)."""
     return f"tcp/127.0.0.1:{opt.zenoh_base_port + drone_id}"
+
+
+def operator_endpoints(opt: SilOptions) -> list[str]:
+    n = opt.scenario.swarm.drones
+    return [zenoh_endpoint(opt, n)] if opt.bus == "router" else [zenoh_endpoint(opt, i) for i in range(n)]
+
+
+def _zenoh_section(opt: SilOptions, drone_id: int) -> dict:
+    n = opt.scenario.swarm.drones
+    if opt.bus == "router":
+        zenoh = {"mode": "client", "connect": [zenoh_endpoint(opt, n)]}
+    else:
+        zenoh = {
+            "listen": [zenoh_endpoint(opt, drone_id)],
+            "connect": [zenoh_endpoint(opt, j) for j in range(n) if j != drone_id],
+        }
+    zenoh["multicast_scouting"] = False
+    if opt.neighbour_range_m is not None:
+        zenoh["neighbour_range_m"] = opt.neighbour_range_m
+    return zenoh
 
 
 def companion_config(opt: SilOptions, drone_id: int, *, autostart: bool = False) -> dict:
     """Drone `drone_id`'s config; without `autostart` it waits for a start (the launcher sends one to all)."""
     sc, n = opt.scenario, opt.scenario.swarm.drones
-    endpoint = lambda i: zenoh_endpoint(opt, i)  # noqa: E731
     return {
         "drone_id": drone_id,
         "swarm": {"id": opt.swarm_id, "size": n},
         "autopilot": {"url": f"udpin:127.0.0.1:{opt.mavlink_base_port + drone_id}"},
         "origin": sc.origin.model_dump(),
-        "zenoh": {
-            "listen": [endpoint(drone_id)],
-            "connect": [endpoint(j) for j in range(n) if j != drone_id],
-            "multicast_scouting": False,
-        },
+        "zenoh": _zenoh_section(opt, drone_id),
         "mission": {**sc.mission.model_dump(), "direction": list(sc.mission.direction)},
         "formation": sc.formation.model_dump(exclude_none=True),
         "vehicle": sc.vehicle.model_dump(),
@@ -157,6 +193,8 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
         _check_port_free(socket.SOCK_DGRAM, opt.mavlink_base_port + i, "--mavlink-base-port")
         _check_port_free(socket.SOCK_DGRAM, opt.mavlink_base_port + VEHICLE_PORT_OFFSET + i, "--mavlink-base-port")
         _check_port_free(socket.SOCK_STREAM, opt.zenoh_base_port + i, "--zenoh-base-port")
+    if opt.bus == "router":
+        _check_port_free(socket.SOCK_STREAM, opt.zenoh_base_port + n, "--zenoh-base-port")
     (opt.out / "logs").mkdir(parents=True, exist_ok=True)
     (opt.out / "configs").mkdir(parents=True, exist_ok=True)
     truth_path = opt.out / "truth.csv"
@@ -176,6 +214,15 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
         signal.signal(sig, _interrupt)
     started = time.monotonic()
     try:
+        if opt.bus == "router":
+            router = procs.start(
+                "router",
+                "companion.bus.router",
+                ["--listen", zenoh_endpoint(opt, n)],
+                opt.out / "logs" / "router.log",
+                stdout_pipe=True,
+            )
+            _wait_ready(router, opt.out / "logs" / "router.log", b"swarm router ready", "the Zenoh router")
         sim = procs.start(
             "sim",
             "sim_bridge.sim_main",
@@ -183,26 +230,21 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
              "--truth-log", str(truth_path)],
             opt.out / "logs" / "sim.log",
             stdout_pipe=True,
+            nice=SIM_NICE,
         )  # fmt: skip
-        _wait_ready(sim, opt.out / "logs" / "sim.log")
+        _wait_ready(sim, opt.out / "logs" / "sim.log", b"swarm-sim ready", "swarm-sim")
         start_info["sim_ready_s"] = round(time.monotonic() - started, 2)
-        for i in range(n):
-            cfg_path = opt.out / "configs" / f"drone-{i}.toml"
-            cfg_path.write_text(tomli_w.dumps(companion_config(opt, i)))
-            procs.start(
-                f"drone-{i}",
-                "companion.daemon.main",
-                ["--config", str(cfg_path)],
-                opt.out / "logs" / f"companion-{i}.log",
-            )
-        with SwarmControl(opt.swarm_id, [zenoh_endpoint(opt, i) for i in range(n)]) as ctl:
+        start_info["sim_nice"] = os.getpriority(os.PRIO_PROCESS, sim.pid)
+        _start_companions(opt, procs)
+        start_info["launched_s"] = round(time.monotonic() - started, 2)
+        with SwarmControl(opt.swarm_id, operator_endpoints(opt)) as ctl:
             outcome = start_swarm(ctl, opt, procs, start_info)
             start_info["startup_s"] = round(time.monotonic() - started, 2)  # launch to every drone started
             outcome = outcome or _watch_flight(opt, procs, truth_path, ctl, report)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: stop everything, still score what was flown
         outcome = "interrupted"
     finally:
-        # companions first: each puts its vehicle in hold; then the simulator flushes its log
+        # companions first: each puts its vehicle in hold; then the simulator flushes its log (and the router)
         procs.stop(names=[f"drone-{i}" for i in range(n)])
         procs.stop()
     track = read_truth(truth_path, n) if truth_path.exists() else stack_rows([], n)
@@ -298,6 +340,33 @@ def realtime_summary(logs: Path, n: int) -> dict:
     return {"companion": companion, "sim": whole, "sim_mission": mission_sim, "mission_window": span}
 
 
+def _start_companions(opt: SilOptions, procs: ProcessGroup) -> None:
+    """Write each drone's config and start its companion, at most BOOTING_AT_ONCE booting at a time.
+    A child that dies stops the launch (start_swarm then reports it)."""
+    booting: list[tuple[Path, int, float]] = []  # (its log, the log's size before, when started)
+    for i in range(opt.scenario.swarm.drones):
+        while len(booting) >= BOOTING_AT_ONCE:
+            booting = [b for b in booting if not _booted(b[0], b[1]) and time.monotonic() - b[2] < BOOT_WAIT_S]
+            if len(booting) >= BOOTING_AT_ONCE:
+                if _dead(procs) is not None:
+                    return
+                time.sleep(0.05)
+        cfg_path = opt.out / "configs" / f"drone-{i}.toml"
+        cfg_path.write_text(tomli_w.dumps(companion_config(opt, i)))
+        log = opt.out / "logs" / f"companion-{i}.log"
+        size = log.stat().st_size if log.exists() else 0
+        procs.start(f"drone-{i}", "companion.daemon.main", ["--config", str(cfg_path)], log)
+        booting.append((log, size, time.monotonic()))
+
+
+def _booted(log: Path, size_before: int) -> bool:
+    """The companion printed its first phase change: imports done, bus and link open, autopilot heard."""
+    try:
+        return log.stat().st_size > size_before
+    except OSError:
+        return False
+
+
 def _dead(procs: ProcessGroup) -> str | None:
     dead = procs.dead()
     return "process exited early: " + ", ".join(f"{name} (code {code})" for name, code in dead) if dead else None
@@ -359,27 +428,27 @@ def _interrupt(*_: object) -> None:
     raise KeyboardInterrupt
 
 
-def _wait_ready(sim: subprocess.Popen, log_path: Path) -> None:
-    """Block until the simulator prints its ready line; then keep draining its stdout into its log."""
+def _wait_ready(proc: subprocess.Popen, log_path: Path, ready_prefix: bytes, what: str) -> None:
+    """Block until the child prints its ready line; then keep draining its stdout into its log."""
     ready = threading.Event()
 
     def pump() -> None:
-        assert sim.stdout is not None
+        assert proc.stdout is not None
         with log_path.open("ab") as log:
-            for line in sim.stdout:
-                if line.startswith(b"swarm-sim ready"):
+            for line in proc.stdout:
+                if line.startswith(ready_prefix):
                     ready.set()
                 log.write(line)
                 log.flush()
 
-    threading.Thread(target=pump, name="sim-stdout", daemon=True).start()
+    threading.Thread(target=pump, name=f"{what}-stdout", daemon=True).start()
     end = time.monotonic() + SIM_READY_TIMEOUT_S
     while not ready.wait(0.1):
-        if sim.poll() is not None:
+        if proc.poll() is not None:
             detail = _last_line(log_path)
-            raise UserError(f"swarm-sim exited with code {sim.returncode} before it was ready: {detail}")
+            raise UserError(f"{what} exited with code {proc.returncode} before it was ready: {detail}")
         if time.monotonic() > end:
-            raise UserError(f"swarm-sim did not report ready within {SIM_READY_TIMEOUT_S:.0f} s (see {log_path})")
+            raise UserError(f"{what} did not report ready within {SIM_READY_TIMEOUT_S:.0f} s (see {log_path})")
 
 
 def _last_line(path: Path) -> str:

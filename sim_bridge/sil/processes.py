@@ -4,16 +4,18 @@ Each child runs in its own process group, so a Ctrl-C reaches only the launcher,
 which then stops the children in order (companions first, so they can put their
 vehicles in hold, then the simulator). Each child also gets PR_SET_PDEATHSIG, so even
 a launcher killed with SIGKILL leaves no orphans. A stop is SIGTERM, a grace period,
-then SIGKILL.
+then SIGKILL. A child may be started at another scheduling priority (`nice`).
 """
 
 from __future__ import annotations
 
 import ctypes
+import os
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 _PR_SET_PDEATHSIG = 1
@@ -26,14 +28,33 @@ def _die_with_parent() -> None:
         pass
 
 
+def _child_setup(nice: int) -> Callable[[], None]:
+    def setup() -> None:
+        _die_with_parent()
+        if nice:
+            try:  # raising priority (nice < 0) needs CAP_SYS_NICE; without it the child runs as usual
+                os.setpriority(os.PRIO_PROCESS, 0, os.getpriority(os.PRIO_PROCESS, 0) + nice)
+            except OSError:
+                pass
+
+    return setup
+
+
 class ProcessGroup:
     def __init__(self) -> None:
         self.procs: list[tuple[str, subprocess.Popen]] = []
         self._logs: list = []
 
     def start(
-        self, name: str, module: str, args: list[str], log_path: Path | None, stdout_pipe: bool = False
+        self,
+        name: str,
+        module: str,
+        args: list[str],
+        log_path: Path | None,
+        stdout_pipe: bool = False,
+        nice: int = 0,
     ) -> subprocess.Popen:
+        """`python -m module args`; `nice` is added to the child's niceness (negative: more CPU, if allowed)."""
         out = subprocess.PIPE if stdout_pipe else None
         err = None
         if log_path is not None:
@@ -45,7 +66,7 @@ class ProcessGroup:
             [sys.executable, "-m", module, *args],
             stdout=out,
             stderr=err,
-            preexec_fn=_die_with_parent,
+            preexec_fn=_child_setup(nice),
             process_group=0,
         )
         self.procs.append((name, proc))
