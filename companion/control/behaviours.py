@@ -161,9 +161,9 @@ class BehaviourTuning(AltitudeHold):
     """What ERC and V-shape tune alike: repulsion, the lead and autopilot lag, the formation cap, the published plan."""
 
     form_cap: float = Field(default=0.5, ge=0.0, description="formation correction bounded by form_cap * v_ref")
-    w_obs: float = Field(default=0.4, ge=0.0, description="obstacle repulsion weight k_o (authors: 8)")
+    w_obs: float = Field(default=0.4, ge=0.0, description="obstacle repulsion weight k_o")
     c_obs: float = Field(default=0.5, ge=0.0, description="obstacle repulsion strength, m^3/s")
-    w_col: float = Field(default=0.5, ge=0.0, description="drone repulsion weight k_i (authors: 8)")
+    w_col: float = Field(default=0.5, ge=0.0, description="drone repulsion weight k_i")
     c_col: float = Field(default=2.0, ge=0.0, description="drone repulsion strength, m^3/s")
     alert_obstacle: float | None = Field(default=None, gt=0.0, description="obstacle alert radius, m (3r)")
     alert_neighbour: float | None = Field(default=None, gt=0.0, description="drone alert radius, m (4r)")
