@@ -8,7 +8,8 @@ PX4's offboard admission, switch to offboard, then the harness' control loop (10
 own true state, ray-cast lidar, neighbours one tick late) sends velocity setpoints.
 The track (every 0.02 s physics tick, from the offboard switch) and the controllers'
 traces go through the SIL's scoring. Walls are not physical here, as in the harness:
-a drone inside one is scored as a collision.
+a drone inside one is scored as a collision. The flight ends as the harness' does: past
+the goal line, stalled (`harness.StallWatch`) or at the time limit.
 """
 
 from __future__ import annotations
@@ -20,9 +21,10 @@ from companion.control.types import Observation
 from companion.frames import GeoOrigin
 from companion.geometry import polygon_edges
 from companion.scenario import Scenario
+from sim_bridge.eval_log import LoggedFlight
 from sim_bridge.fleet import Fleet, Wind
-from sim_bridge.harness import _state, cast_rays, setups_for, with_seed
-from sim_bridge.sil.scoring import ControllerTrace, score
+from sim_bridge.harness import StallWatch, _state, cast_rays, setups_for, with_seed
+from sim_bridge.sil.scoring import ControllerTrace
 from sim_bridge.sil.truth import TruthTrack
 from sim_bridge.simulator import TICK_S
 from sim_bridge.vehicle import Result, Vehicle
@@ -34,9 +36,14 @@ ADMISSION_S = 1.2  # zero-velocity stream before offboard (PX4 wants a setpoint 
 
 
 def fly_jsbsim(
-    scenario: Scenario, controller: str, seed: int, time_limit: float | None = None, goal_margin_s: float = 0.5
-) -> tuple[dict, np.ndarray]:
-    """The SIL's metrics and the (K, N) solve times of one flight."""
+    scenario: Scenario,
+    controller: str,
+    seed: int,
+    time_limit: float | None = None,
+    goal_margin_s: float = 0.5,
+    plant: str = "jsbsim",
+) -> LoggedFlight:
+    """One flight, as the scoring reads it."""
     sc = with_seed(scenario, seed)
     n = sc.swarm.drones
     vehicles = [Vehicle(tuple(p)) for p in sc.start_positions()]
@@ -77,6 +84,8 @@ def fly_jsbsim(
     d_ref: list[float | None] = [None] * n
     seen: list = []
     crossed: float | None = None
+    stall = StallWatch(u_ref)
+    ended = "time limit"
 
     def sample() -> None:
         ts.append(t)
@@ -111,7 +120,14 @@ def fly_jsbsim(
         solve.append(row_s)
         if crossed is None and np.all(pos[:, :2] @ u_ref >= goal):
             crossed = t
-        if (crossed is not None and t - crossed >= goal_margin_s - 1e-9) or t - t0 >= limit - 1e-9:
+        if crossed is not None and t - crossed >= goal_margin_s - 1e-9:
+            ended = "goal"
+            break
+        if crossed is None and stall.stalled(t - t0, pos):
+            ended = "stalled"
+            break
+        if t - t0 >= limit - 1e-9:
+            ended = "goal" if crossed is not None else "time limit"
             break
         for _ in range(steps):
             tick()
@@ -124,6 +140,6 @@ def fly_jsbsim(
         mode=np.array(modes, dtype=object),
         armed=np.array(armed, dtype=bool),
     )
-    tt, kk, tg = np.array(tick_t), np.array(kappas), np.array(tailgating)
-    traces = [ControllerTrace(tt, kk[:, i].copy(), tg[:, i].copy(), d_ref[i]) for i in range(n)]
-    return score(track, sc, controller, list(traces), tau=DT), np.array(solve)
+    tt, kk, tg, ms = np.array(tick_t), np.array(kappas), np.array(tailgating), np.array(solve) * 1e3
+    traces = [ControllerTrace(tt, kk[:, i].copy(), tg[:, i].copy(), d_ref[i], ms[:, i].copy()) for i in range(n)]
+    return LoggedFlight(sc, controller, plant, track, traces, DT, ended)

@@ -39,6 +39,8 @@ import numpy as np
 from companion.control.registry import make_controller
 from companion.errors import UserError
 from companion.scenario import Scenario, load_scenario
+from sim_bridge.eval_log import LoggedFlight, flight_name, save_flight
+from sim_bridge.eval_series import flight_series
 from sim_bridge.harness import PLANT_TAU, _single_thread, fly, setups_for
 
 DEFAULT_SCENARIOS = ("thesis-passage-1", "thesis-passage-2")
@@ -57,12 +59,17 @@ METRIC_KEYS = (
     "acceleration_cost",
     "travel_time_s",
 )
-FLIGHT_COLUMNS = ("scenario", "controller", "plant", "seed", *METRIC_KEYS, "solve_ms_p50", "solve_ms_p99", "wall_s")
+FLIGHT_COLUMNS = (
+    "scenario", "controller", "plant", "drones", "seed", "ended", *METRIC_KEYS,
+    "solve_ms_p50", "solve_ms_p99", "wall_s", "log",
+)  # fmt: skip
+FLIGHTS_DIR = "flights"  # OUT/flights/<name>.npz, one per flight (sim_bridge.eval_log)
 MEAN_KEYS = ("mean_order", "mean_speed_mps", "mean_formation_error_m", "acceleration_cost")
 CELL_COLUMNS = (
     "scenario",
     "controller",
     "plant",
+    "drones",
     "flights",
     "successes",
     "success_rate",
@@ -78,6 +85,7 @@ MD_COLUMNS = {
     "scenario": ("scenario", "{}"),
     "controller": ("controller", "{}"),
     "plant": ("plant", "{}"),
+    "drones": ("drones", "{}"),
     "success": ("success", "{}"),
     "mean_order": ("order", "{:.3f}"),
     "mean_speed_mps": ("speed [m/s]", "{:.3f}"),
@@ -93,65 +101,53 @@ MD_COLUMNS = {
 
 @dataclass(frozen=True)
 class FlightRow:
-    """One flight's flights.csv row: small, so pool workers return it instead of the whole Flight."""
+    """One flight's flights.csv row: small, so pool workers return it instead of the whole flight."""
 
     scenario: str
     controller: str
     plant: str
+    drones: int
     seed: int
+    ended: str  # "goal", "stalled" or "time limit"
     metrics: dict  # METRIC_KEYS from the SIL's scoring; None where undefined
     solve_ms_p50: float
     solve_ms_p99: float
     wall_s: float
+    log: str  # the flight's log, relative to OUT ("" when not logged)
 
     def as_dict(self) -> dict:
         return {
             "scenario": self.scenario,
             "controller": self.controller,
             "plant": self.plant,
+            "drones": self.drones,
             "seed": self.seed,
+            "ended": self.ended,
             **{k: self.metrics.get(k) for k in METRIC_KEYS},
             "solve_ms_p50": self.solve_ms_p50,
             "solve_ms_p99": self.solve_ms_p99,
             "wall_s": self.wall_s,
+            "log": self.log,
         }
 
 
-def _point_mass(tau: float) -> Callable[..., FlightRow]:
-    def plant(scenario: Scenario, controller: str, seed: int, time_limit: float | None, name: str) -> FlightRow:
-        t0 = time.perf_counter()
+def _point_mass(tau: float) -> Callable[..., LoggedFlight]:
+    def plant(scenario: Scenario, controller: str, seed: int, time_limit: float | None, name: str) -> LoggedFlight:
         f = fly(scenario, controller, seed=seed, tau=tau, time_limit=time_limit)
-        return _row(scenario, controller, name, seed, f.metrics(), f.solve_times, t0)
+        dt = float(f.t[1] - f.t[0]) if len(f.t) > 1 else 0.1
+        return LoggedFlight(f.scenario, controller, name, f.track, f.traces, dt, f.ended)
 
     return plant
 
 
-def _jsbsim(scenario: Scenario, controller: str, seed: int, time_limit: float | None, name: str) -> FlightRow:
+def _jsbsim(scenario: Scenario, controller: str, seed: int, time_limit: float | None, name: str) -> LoggedFlight:
     from sim_bridge.eval_jsbsim import fly_jsbsim  # JSBSim loads only for this plant
 
-    t0 = time.perf_counter()
-    metrics, solve_times = fly_jsbsim(scenario, controller, seed, time_limit)
-    return _row(scenario, controller, name, seed, metrics, solve_times, t0)
+    return fly_jsbsim(scenario, controller, seed, time_limit, plant=name)
 
 
-def _row(
-    scenario: Scenario, controller: str, plant: str, seed: int, m: dict, solve_s: np.ndarray, t0: float
-) -> FlightRow:
-    solve_ms = solve_s * 1e3
-    return FlightRow(
-        scenario.name,
-        controller,
-        plant,
-        seed,
-        {k: m.get(k) for k in METRIC_KEYS},
-        float(np.percentile(solve_ms, 50)),
-        float(np.percentile(solve_ms, 99)),
-        time.perf_counter() - t0,
-    )
-
-
-# name -> flight function (scenario, controller, seed, time_limit, name) -> FlightRow
-PLANTS: dict[str, Callable[..., FlightRow]] = {
+# name -> flight function (scenario, controller, seed, time_limit, name) -> LoggedFlight
+PLANTS: dict[str, Callable[..., LoggedFlight]] = {
     "ideal": _point_mass(0.0),
     "lagged": _point_mass(PLANT_TAU),
     "jsbsim": _jsbsim,
@@ -160,15 +156,44 @@ PLANTS: dict[str, Callable[..., FlightRow]] = {
 
 @dataclass(frozen=True)
 class Job:
-    scenario: Scenario
+    scenario: Scenario  # with the swarm size to fly
     controller: str
     plant: str
     seed: int
     time_limit: float | None = None
+    log_dir: Path | None = None  # OUT: the flight's .npz goes to OUT/flights/ (None: not logged)
+    sweep: bool = False  # a swarm-size sweep: the drones in the log's name
+
+    @property
+    def log_name(self) -> str:
+        n = self.scenario.swarm.drones if self.sweep else None
+        return flight_name(self.scenario.name, self.controller, self.plant, self.seed, n)
 
 
 def run_job(job: Job) -> FlightRow:
-    return PLANTS[job.plant](job.scenario, job.controller, job.seed, job.time_limit, job.plant)
+    """Fly, score and (with a log_dir) log one flight; the row and the log come from one LoggedFlight."""
+    t0 = time.perf_counter()
+    flight = PLANTS[job.plant](job.scenario, job.controller, job.seed, job.time_limit, job.plant)
+    m = flight.metrics()
+    log = ""
+    if job.log_dir is not None:
+        series = flight_series(flight.track, flight.scenario, flight.traces)
+        save_flight(job.log_dir / FLIGHTS_DIR / job.log_name, flight, series)
+        log = f"{FLIGHTS_DIR}/{job.log_name}"
+    solve_ms = flight.solve_ms()
+    return FlightRow(
+        flight.scenario.name,
+        job.controller,
+        job.plant,
+        flight.scenario.swarm.drones,
+        job.seed,
+        flight.ended,
+        {k: m.get(k) for k in METRIC_KEYS},
+        float(np.percentile(solve_ms, 50)),
+        float(np.percentile(solve_ms, 99)),
+        time.perf_counter() - t0,
+        log,
+    )
 
 
 def run_grid(jobs: list[Job], workers: int, on_row: Callable[[FlightRow], None] | None = None) -> list[FlightRow]:
@@ -213,39 +238,35 @@ def _truthy(v) -> bool:
     return v is True or str(v).lower() == "true"
 
 
-def _mean(values) -> float | None:
-    vals = [x for x in map(_num, values) if x is not None]
-    return float(np.mean(vals)) if vals else None
-
-
-def _worst(values, fn=min) -> float | None:
+def _over(values, fn) -> float | None:
+    """fn of the defined values (None when there are none): each cell statistic is one of these."""
     vals = [x for x in map(_num, values) if x is not None]
     return float(fn(vals)) if vals else None
 
 
+GROUP_KEYS = ("scenario", "controller", "plant", "drones")
+
+
 def aggregate(rows: list[dict]) -> list[dict]:
-    """One cell per (scenario, controller, plant), in first-seen order, from flights.csv-style rows."""
+    """One cell per (scenario, controller, plant, drones), in first-seen order, from flights.csv-style rows."""
     cells: dict[tuple, list[dict]] = {}
     for r in rows:
-        cells.setdefault((r["scenario"], r["controller"], r["plant"]), []).append(r)
+        cells.setdefault(tuple(r[k] for k in GROUP_KEYS), []).append(r)
     out = []
-    for (scenario, controller, plant), rs in cells.items():
+    for key, rs in cells.items():
         ok = [r for r in rs if _truthy(r["success"])]
-        p50s = [x for x in (_num(r["solve_ms_p50"]) for r in rs) if x is not None]
         out.append(
             {
-                "scenario": scenario,
-                "controller": controller,
-                "plant": plant,
+                **dict(zip(GROUP_KEYS, key, strict=True)),
                 "flights": len(rs),
                 "successes": len(ok),
                 "success_rate": len(ok) / len(rs),
-                **{k: _mean(r[k] for r in rs) for k in MEAN_KEYS},
-                "min_separation_m": _worst(r["min_separation_m"] for r in rs),
-                "min_obstacle_clearance_m": _worst(r["min_obstacle_clearance_m"] for r in rs),
-                "travel_time_s": _mean(r["travel_time_s"] for r in ok),
-                "solve_ms_p50": float(np.median(p50s)) if p50s else None,
-                "solve_ms_p99": _worst((r["solve_ms_p99"] for r in rs), max),
+                **{k: _over((r[k] for r in rs), np.mean) for k in MEAN_KEYS},
+                "min_separation_m": _over((r["min_separation_m"] for r in rs), min),
+                "min_obstacle_clearance_m": _over((r["min_obstacle_clearance_m"] for r in rs), min),
+                "travel_time_s": _over((r["travel_time_s"] for r in ok), np.mean),
+                "solve_ms_p50": _over((r["solve_ms_p50"] for r in rs), np.median),
+                "solve_ms_p99": _over((r["solve_ms_p99"] for r in rs), max),
             }
         )
     return out
@@ -285,10 +306,10 @@ def read_csv(path: Path) -> list[dict]:
 # -- command line (parsed in sim_bridge.sil.cli) -------------------------------------------------
 
 
-def parse_seeds(text: str) -> list[int]:
+def parse_ints(text: str, flag: str, expected: str) -> list[int]:
     """'1-10', '1,4,7', '3' or a mix; ascending ranges of non-negative integers, no repeats."""
-    fix = f"--seeds {text!r}: expected seeds like 1-10, 1,4,7 or 3 (non-negative, ranges ascending)"
-    seeds: list[int] = []
+    fix = f"{flag} {text!r}: expected {expected}"
+    out: list[int] = []
     for part in text.split(","):
         lo, dash, hi = part.strip().partition("-")
         if not lo.strip().isdigit() or (dash and not hi.strip().isdigit()):
@@ -296,18 +317,29 @@ def parse_seeds(text: str) -> list[int]:
         a, b = int(lo), int(hi) if dash else int(lo)
         if b < a:
             raise UserError(fix)
-        seeds.extend(range(a, b + 1))
-    if len(set(seeds)) != len(seeds):
-        raise UserError(f"--seeds {text!r}: a seed is listed twice")
-    return seeds
+        out.extend(range(a, b + 1))
+    if len(set(out)) != len(out):
+        raise UserError(f"{flag} {text!r}: a value is listed twice")
+    return out
 
 
 def _names(text: str) -> list[str]:
     return [s.strip() for s in text.split(",") if s.strip()]
 
 
-def resolve(args) -> tuple[list[Scenario], list[str], list[int], str]:
-    """Scenarios, controllers, seeds and plant from the eval flags; UserError names the bad flag."""
+@dataclass(frozen=True)
+class Grid:
+    """What the eval flags ask for: every scenario at every swarm size, each controller, each seed."""
+
+    scenarios: list[Scenario]  # one per (scenario, size), sizes applied
+    controllers: list[str]
+    seeds: list[int]
+    plant: str
+    sweep: bool  # --drones given
+
+
+def resolve(args) -> Grid:
+    """The grid from the eval flags; UserError names the bad flag."""
     from companion.control.registry import CONTROLLERS
     from sim_bridge.sil.cli import resolve_scenario
 
@@ -320,6 +352,12 @@ def resolve(args) -> tuple[list[Scenario], list[str], list[int], str]:
             scenarios.append(load_scenario(resolve_scenario(name)))
         except UserError as exc:
             raise UserError(f"--scenarios: {exc}") from None
+    if args.drones is not None:
+        sizes = parse_ints(args.drones, "--drones", "swarm sizes like 4,5,7,10 or 4-7 (ranges ascending)")
+        try:
+            scenarios = [s.with_drones(n) for s in scenarios for n in sizes]
+        except UserError as exc:  # a size out of range, or one a scenario's explicit starts or slots cannot hold
+            raise UserError(f"--drones {args.drones!r}: {exc}") from None
     controllers = _names(args.controllers) if args.controllers is not None else list(CONTROLLERS)
     if not controllers:
         raise UserError(f"--controllers: give at least one of {', '.join(CONTROLLERS)}")
@@ -332,42 +370,52 @@ def resolve(args) -> tuple[list[Scenario], list[str], list[int], str]:
         raise UserError(f"--workers {args.workers}: must be at least 1")
     if args.time_limit is not None and not args.time_limit > 0.0:
         raise UserError(f"--time-limit {args.time_limit}: must be positive (simulated seconds)")
-    return scenarios, controllers, parse_seeds(args.seeds), args.plant
+    seeds = parse_ints(args.seeds, "--seeds", "seeds like 1-10, 1,4,7 or 3 (non-negative, ranges ascending)")
+    return Grid(scenarios, controllers, seeds, args.plant, args.drones is not None)
 
 
-def _progress(i: int, total: int, row: FlightRow) -> str:
+def _progress(i: int, total: int, row: FlightRow, sweep: bool) -> str:
     m = row.metrics
 
     def f(key: str, fmt: str) -> str:
         return "-" if m.get(key) is None else fmt.format(m[key])
 
     outcome = "ok  " if m["success"] else "FAIL"
+    size = f" {row.drones} drones" if sweep else ""
     return (
-        f"[{i:>{len(str(total))}}/{total}] {outcome} {row.scenario} {row.controller} seed {row.seed}: "
-        f"travel {f('travel_time_s', '{:.1f}')} s, min sep {f('min_separation_m', '{:.2f}')} m, "
+        f"[{i:>{len(str(total))}}/{total}] {outcome} {row.scenario}{size} {row.controller} seed {row.seed}"
+        f" ({row.ended}): travel {f('travel_time_s', '{:.1f}')} s, min sep {f('min_separation_m', '{:.2f}')} m, "
         f"clearance {f('min_obstacle_clearance_m', '{:.2f}')} m, solve p50 {row.solve_ms_p50:.2f} ms "
         f"({row.wall_s:.1f} s)"
     )
 
 
 def main(args) -> int:
-    """Run the grid, write OUT/{flights,table}.csv and table.md, print the table. 0 when it ran."""
-    scenarios, controllers, seeds, plant = resolve(args)
+    """Run the grid; write the flight logs, the CSVs, table.md and the report; print the table. 0 when it ran."""
+    from sim_bridge.eval_report import write_eval_report  # matplotlib loads only here
+
+    grid = resolve(args)
     out = args.out or Path("runs") / f"eval-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [Job(s, c, plant, seed, args.time_limit) for s in scenarios for c in controllers for seed in seeds]
+    jobs = [
+        Job(s, c, grid.plant, seed, args.time_limit, out, grid.sweep)
+        for s in grid.scenarios
+        for c in grid.controllers
+        for seed in grid.seeds
+    ]
     workers = args.workers or min(2, os.cpu_count() or 1)
     print(
-        f"swarm-sil eval: {len(scenarios)} scenario(s) x {len(controllers)} controller(s) x {len(seeds)} seed(s)"
-        f" = {len(jobs)} flights, plant {plant}, {workers} worker(s); output in {out}",
+        f"swarm-sil eval: {len(grid.scenarios)} scenario(s){' x size' if grid.sweep else ''}"
+        f" x {len(grid.controllers)} controller(s) x {len(grid.seeds)} seed(s) = {len(jobs)} flights,"
+        f" plant {grid.plant}, {workers} worker(s); output in {out}",
         file=sys.stderr,
         flush=True,
     )
     t0 = time.perf_counter()
     # one controller per cell here first, as `swarm-sil run` does: a compiled PRC solver is then in
     # the cache before the workers start, instead of both compiling it at once
-    for s in scenarios:
-        for c in controllers:
+    for s in grid.scenarios:
+        for c in grid.controllers:
             make_controller(c, setups_for(s)[0])
     live = (out / "flights.csv").open("w", newline="", encoding="utf-8")
     writer = csv.writer(live)
@@ -380,32 +428,34 @@ def main(args) -> int:
         d = row.as_dict()
         writer.writerow([_csv_value(d[c]) for c in FLIGHT_COLUMNS])
         live.flush()
-        print(_progress(finished, len(jobs), row), file=sys.stderr, flush=True)
+        print(_progress(finished, len(jobs), row, grid.sweep), file=sys.stderr, flush=True)
 
     try:
         rows = [r.as_dict() for r in run_grid(jobs, workers, on_row)]
     finally:
         live.close()
+    flown_s = time.perf_counter() - t0
     write_csv(out / "flights.csv", FLIGHT_COLUMNS, rows)  # grid order
     cells = aggregate(rows)
     write_csv(out / "table.csv", CELL_COLUMNS, cells)
     table = markdown(cells)
     (out / "table.md").write_text(table + "\n", encoding="utf-8")
-    (out / "grid.json").write_text(
-        json.dumps(
-            {
-                "scenarios": [s.name for s in scenarios],
-                "controllers": controllers,
-                "seeds": seeds,
-                "plant": plant,
-                "time_limit_s": args.time_limit,
-                "wall_s": time.perf_counter() - t0,
-            },
-            indent=2,
-        )
-        + "\n",
-        encoding="utf-8",
-    )
+    index = write_eval_report(out / "report", out, rows, cells, table)
+    info = {
+        "scenarios": list(dict.fromkeys(s.name for s in grid.scenarios)),
+        "drones": list(dict.fromkeys(s.swarm.drones for s in grid.scenarios)) if grid.sweep else None,
+        "controllers": grid.controllers,
+        "seeds": grid.seeds,
+        "plant": grid.plant,
+        "time_limit_s": args.time_limit,
+        "flights_wall_s": flown_s,
+        "wall_s": time.perf_counter() - t0,
+    }
+    (out / "grid.json").write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
     print(table, flush=True)
-    print(f"{len(jobs)} flights in {time.perf_counter() - t0:.1f} s; {out}", file=sys.stderr, flush=True)
+    print(
+        f"{len(jobs)} flights in {flown_s:.1f} s, report {time.perf_counter() - t0 - flown_s:.1f} s; {index}",
+        file=sys.stderr,
+        flush=True,
+    )
     return 0

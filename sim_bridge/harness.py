@@ -12,7 +12,11 @@ For tests and benchmarks: the same controllers (by registry name) and the same s
   of `n_rays` beams ray-cast against the scenario (optional Gaussian range noise), and
   the NeighbourStates its neighbours built from their Decisions `neighbour_delay` ticks
   earlier (the bus latency). Commands can take effect `command_delay` ticks late.
-- Stops `goal_margin_s` after every drone passed the goal line, or at `time_limit`.
+- Stops `goal_margin_s` after every drone passed the goal line ("goal"), when the swarm
+  has stalled (`StallWatch`: the rearmost drone advanced less than `stall_margin_m` along
+  u_ref in the last `stall_window_s`; "stalled"), or at `time_limit` ("time limit").
+  `Flight.ended` says which. A stall ends the flight as not reaching the goal: a grid's
+  failed flights cost seconds instead of the whole timeout.
 - Deterministic for a given seed: `seed` sets the scenario's start positions
   (swarm.seed) and the range-noise generator.
 
@@ -27,6 +31,7 @@ import argparse
 import math
 import os
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from multiprocessing import get_context
 
@@ -45,6 +50,8 @@ PLANT_MAX_ACCEL_XY = 3.0  # m/s^2
 PLANT_MAX_ACCEL_Z = 4.0
 OPEN_FIELD_SETTLE_S = 10.0  # form-up time from the random start skipped by open_field_formation_error
 OPEN_FIELD_REFORM_S = 4.0  # re-forming time skipped after the swarm leaves single file (the close-up estimate below)
+STALL_WINDOW_S = 20.0  # simulated s; None in fly() turns the stall detector off
+STALL_MARGIN_M = 0.5  # progress the rearmost drone must make within the window (v_ref 1 m/s covers 20 m)
 
 
 def with_seed(scenario: Scenario, seed: int) -> Scenario:
@@ -101,6 +108,7 @@ class Flight:
     statuses: np.ndarray  # (K, N) str
     commands: np.ndarray  # (K, N, 3)
     done: bool  # every drone passed the goal line
+    ended: str  # why the flight stopped: "goal", "stalled" or "time limit"
     wall_time_s: float = 0.0
     _metrics: dict | None = field(default=None, repr=False)
 
@@ -166,6 +174,31 @@ class Flight:
         return float(self.formation_errors()[mask].mean()) if mask.any() else math.nan
 
 
+class StallWatch:
+    """Says when a swarm stopped advancing: its rearmost drone (the one the goal waits for)
+    gained less than `margin_m` along u_ref over the last `window_s`.
+
+    Net progress over a sliding window, so a swarm that backs off and comes forward again
+    within the window (a shrink, a queue at a choke) is not cut short. At 1 m/s a flight
+    that would succeed covers the margin in half a second, so the defaults (0.5 m in 20 s)
+    only end swarms that are stuck. Fed every control tick; window_s None never stalls.
+    """
+
+    def __init__(self, u_ref: np.ndarray, window_s: float | None = STALL_WINDOW_S, margin_m: float = STALL_MARGIN_M):
+        self.u_ref, self.window_s, self.margin_m = np.asarray(u_ref, dtype=float), window_s, margin_m
+        self._past: deque[tuple[float, float]] = deque()  # (t, rearmost progress), the oldest at or before t - window
+
+    def stalled(self, t: float, positions: np.ndarray) -> bool:
+        if self.window_s is None:
+            return False
+        rear = float((positions[:, :2] @ self.u_ref).min())
+        self._past.append((t, rear))
+        while len(self._past) > 1 and self._past[1][0] <= t - self.window_s + 1e-9:
+            self._past.popleft()
+        t_old, rear_old = self._past[0]
+        return t_old <= t - self.window_s + 1e-9 and rear - rear_old < self.margin_m
+
+
 def _state(i: int, t: float, p: np.ndarray, v: np.ndarray, d: Decision) -> NeighbourState:
     return NeighbourState(i, t, p, v, d.mode, d.kappa, d.trajectory, d.trajectory_dt)
 
@@ -187,6 +220,8 @@ def fly(
     command_delay: int = 0,
     time_limit: float | None = None,
     goal_margin_s: float = 0.5,
+    stall_window_s: float | None = STALL_WINDOW_S,
+    stall_margin_m: float = STALL_MARGIN_M,
 ) -> Flight:
     """Fly `scenario` with one `controller` (registry name, params) per drone; see the module docstring."""
     if neighbour_delay < 1 or command_delay < 0 or substeps < 1 or dt <= 0.0:
@@ -224,6 +259,8 @@ def fly(
     published: list[list[NeighbourState]] = []  # the last neighbour_delay ticks' states, oldest first
     pending: list[np.ndarray] = []  # commands not yet applied
     crossed_at: int | None = None
+    stall = StallWatch(u_ref, stall_window_s, stall_margin_m)
+    ended = "time limit"
     k = 0
     for k in range(ticks):
         t = k * dt
@@ -253,7 +290,14 @@ def fly(
 
         if crossed_at is None and np.all(pos[:, :2] @ u_ref >= goal):
             crossed_at = k
-        if (crossed_at is not None and k - crossed_at >= margin_ticks) or k == ticks - 1:
+        if crossed_at is not None and k - crossed_at >= margin_ticks:
+            ended = "goal"
+            break
+        if crossed_at is None and stall.stalled(t, pos):
+            ended = "stalled"
+            break
+        if k == ticks - 1:
+            ended = "goal" if crossed_at is not None else "time limit"
             break
         pending.append(cmds)
         applied = pending.pop(0) if len(pending) > command_delay else np.zeros((n, 3))
@@ -291,6 +335,7 @@ def fly(
         statuses=statuses[:K].astype(str),
         commands=cmds_log[:K],
         done=crossed_at is not None,
+        ended=ended,
         wall_time_s=time.perf_counter() - wall0,
     )
 
@@ -420,7 +465,7 @@ def main(argv: list[str] | None = None) -> None:
             m["solve_ms_p50"] = float(np.median(f.solve_times) * 1e3)
             rows.append(m)
             cells = " ".join(f"{k}={_fmt(m[k])}" for k in (*LINE_KEYS, "open_field_formation_error_m", "solve_ms_p50"))
-            print(f"seed={seed} {cells} wall_s={f.wall_time_s:.1f}", flush=True)
+            print(f"seed={seed} {cells} ended={f.ended.replace(' ', '_')} wall_s={f.wall_time_s:.1f}", flush=True)
         ok = sum(bool(m["success"]) for m in rows)
         means = {k: _mean([m[k] for m in rows]) for k in LINE_KEYS[2:] + ("open_field_formation_error_m",)}
         print(

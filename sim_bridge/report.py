@@ -6,6 +6,10 @@ SIL run and an in-process flight give the same pictures:
 - reconfiguration.png: kappa of every drone, and how many drones fly each mode (thesis Fig. 4.4c/d);
 - performance.png: speed (mean and range), order and formation error over time (Fig. 4.5);
 - solve_times.png: the histogram of the controllers' solve times, with p50 and p99.
+
+The pieces (`draw_trajectories`, `draw_solve_times`, `label_performance`, `html_page`) draw
+into a given axes or page, and the curves are `sim_bridge.eval_series.flight_series`, so
+the eval report (`sim_bridge.eval_report`) composes the same pictures across flights.
 """
 
 from __future__ import annotations
@@ -21,17 +25,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from companion.scenario import Scenario  # noqa: E402
-from sim_bridge.sil.scoring import (  # noqa: E402
-    ControllerTrace,
-    formation_error_series,
-    mission_window,
-    order_series,
-    reference_gap,
-)
+from sim_bridge.eval_series import flight_series, window  # noqa: E402
+from sim_bridge.sil.scoring import ControllerTrace  # noqa: E402
 from sim_bridge.sil.truth import TruthTrack  # noqa: E402
 
 SNAPSHOT_S = 5.0
 PLOTS = ("trajectories.png", "reconfiguration.png", "performance.png", "solve_times.png")
+MISSION_TIME = "time in the mission (s)"
 
 
 def write_report(
@@ -39,23 +39,25 @@ def write_report(
 ) -> Path:
     """Write the plots and index.html into `out`; the path of index.html."""
     out.mkdir(parents=True, exist_ok=True)
-    a, b, _ = mission_window(track, scenario) if len(track.t) else (0, -1, False)
-    if b <= a:  # nothing flown: the page still says so, with the metrics
-        a, b = 0, len(track.t) - 1
-    t0 = float(track.t[a]) if len(track.t) else 0.0
+    a, b, t0 = window(track, scenario)
     drawn = []
     for name, draw in zip(PLOTS, (_trajectories, _reconfiguration, _performance, _solve_times), strict=True):
         fig = draw(track, scenario, traces, a, b, t0)
-        fig.savefig(out / name, dpi=110)
-        plt.close(fig)
+        save(fig, out / name)
         drawn.append(name)
     index = out / "index.html"
-    index.write_text(_page(scenario, metrics, drawn), encoding="utf-8")
+    title = f"{scenario.name}: {metrics.get('controller', '')}"
+    index.write_text(html_page(title, _metrics_table(metrics), drawn), encoding="utf-8")
     return index
 
 
-def _trajectories(track, scenario, traces, a, b, t0):
-    fig, ax = plt.subplots(figsize=(10, 5))
+def save(fig, path: Path) -> None:
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def draw_trajectories(ax, track: TruthTrack, scenario: Scenario, a: int, b: int, t0: float, legend: bool = True):
+    """The walls, each drone's path over samples a..b and the formation every SNAPSHOT_S."""
     for poly in scenario.polygons():
         ax.fill(poly[:, 0], poly[:, 1], color="0.75", zorder=1)
     if b >= a >= 0 and len(track.t):
@@ -71,8 +73,14 @@ def _trajectories(track, scenario, traces, a, b, t0):
     ax.set_aspect("equal")
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
+    if legend and track.drones <= 10:
+        ax.legend(fontsize=7, loc="upper left")
+
+
+def _trajectories(track, scenario, traces, a, b, t0):
+    fig, ax = plt.subplots(figsize=(10, 5))
+    draw_trajectories(ax, track, scenario, a, b, t0)
     ax.set_title(f"{scenario.name}: trajectories, formation every {SNAPSHOT_S:.0f} s")
-    ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     return fig
 
@@ -93,7 +101,7 @@ def _reconfiguration(track, scenario, traces, a, b, t0):
     top.set_ylim(-0.05, 1.05)
     top.legend(fontsize=7, ncol=5)
     bottom.set_ylabel("drones")
-    bottom.set_xlabel("time in the mission (s)")
+    bottom.set_xlabel(MISSION_TIME)
     bottom.legend(fontsize=7)
     top.set_title("reconfiguration: κ and drones per mode")
     fig.tight_layout()
@@ -102,29 +110,30 @@ def _reconfiguration(track, scenario, traces, a, b, t0):
 
 def _performance(track, scenario, traces, a, b, t0):
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
-    if b > a:
-        t = track.t[a : b + 1] - t0
-        speed = np.linalg.norm(track.velocity[a : b + 1, :, :2], axis=-1)
-        axes[0].fill_between(t, speed.min(axis=1), speed.max(axis=1), alpha=0.3, label="min / max")
-        axes[0].plot(t, speed.mean(axis=1), label="mean")
-        axes[0].axhline(scenario.mission.speed, color="k", ls=":", lw=0.8, label="v_ref")
-        axes[1].plot(t, order_series(track, a, b))
-        series = formation_error_series(track, scenario, traces, a, b, reference_gap(traces, scenario))
-        te = [track.t[k] - t0 for k, e in series if len(e)]
-        axes[2].plot(te, [float(e.mean()) for _, e in series if len(e)])
-    axes[0].set_ylabel("speed (m/s)")
-    axes[0].legend(fontsize=7)
-    axes[1].set_ylabel("order Φ")
-    axes[2].set_ylabel("formation error (m)")
-    axes[2].set_xlabel("time in the mission (s)")
+    s = flight_series(track, scenario, traces)
+    if len(s.t):
+        axes[0].fill_between(s.t, s.speed.min(axis=1), s.speed.max(axis=1), alpha=0.3, label="min / max")
+        axes[0].plot(s.t, s.speed.mean(axis=1), label="mean")
+        axes[1].plot(s.t, s.order)
+        axes[2].plot(s.t_error, s.error)
+    axes[0].axhline(scenario.mission.speed, color="k", ls=":", lw=0.8, label="v_ref")
+    label_performance(axes)
     axes[0].set_title("speed, order and formation error")
     fig.tight_layout()
     return fig
 
 
-def _solve_times(track, scenario, traces, a, b, t0):
-    fig, ax = plt.subplots(figsize=(7, 4))
-    ms = np.concatenate([tr.solve_ms for tr in traces if tr is not None and tr.solve_ms is not None] or [np.zeros(0)])
+def label_performance(axes) -> None:
+    """Axis labels of the three Fig. 4.5 panels (speed, order, formation error)."""
+    axes[0].set_ylabel("speed (m/s)")
+    axes[0].legend(fontsize=7)
+    axes[1].set_ylabel("order Φ")
+    axes[2].set_ylabel("formation error (m)")
+    axes[2].set_xlabel(MISSION_TIME)
+
+
+def draw_solve_times(ax, ms: np.ndarray, title: str) -> None:
+    """Histogram of solve times (ms) with its p50 and p99 marked."""
     if len(ms):
         ax.hist(ms, bins=50)
         for q, style in ((50, "--"), (99, ":")):
@@ -133,7 +142,13 @@ def _solve_times(track, scenario, traces, a, b, t0):
         ax.legend(fontsize=8)
     ax.set_xlabel("solve time per tick (ms)")
     ax.set_ylabel("ticks")
-    ax.set_title(f"controller solve times ({len(ms)} ticks)")
+    ax.set_title(f"{title} ({len(ms)} ticks)")
+
+
+def _solve_times(track, scenario, traces, a, b, t0):
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ms = np.concatenate([tr.solve_ms for tr in traces if tr is not None and tr.solve_ms is not None] or [np.zeros(0)])
+    draw_solve_times(ax, ms, "controller solve times")
     fig.tight_layout()
     return fig
 
@@ -144,18 +159,23 @@ def _cell(v) -> str:
     return "—" if v is None else html.escape(str(v))
 
 
-def _page(scenario: Scenario, metrics: dict, plots: list[str]) -> str:
+def _metrics_table(metrics: dict) -> str:
     rows = "\n".join(
         f"<tr><th>{html.escape(k)}</th><td>{_cell(v)}</td></tr>"
         for k, v in metrics.items()
         if not isinstance(v, dict | list)
     )
-    images = "\n".join(f'<p><img src="{p}" alt="{p}"></p>' for p in plots)
-    title = f"{html.escape(scenario.name)}: {html.escape(str(metrics.get('controller', '')))}"
+    return f"<table>\n{rows}\n</table>"
+
+
+def html_page(title: str, body: str, plots: list[str]) -> str:
+    """A self-contained page: the title, `body` (HTML) and every plot as an image, in order."""
+    images = "\n".join(f'<p><img src="{p}" alt="{html.escape(p)}"></p>' for p in plots)
+    title = html.escape(title)
     return (
         "<!doctype html>\n<html><head><meta charset='utf-8'>"
         f"<title>{title}</title>"
         "<style>body{font-family:sans-serif;margin:2em} th{text-align:left;padding-right:2em}"
-        " img{max-width:100%}</style></head><body>\n"
-        f"<h1>{title}</h1>\n<table>\n{rows}\n</table>\n{images}\n</body></html>\n"
+        " td{padding-right:1.5em} img{max-width:100%}</style></head><body>\n"
+        f"<h1>{title}</h1>\n{body}\n{images}\n</body></html>\n"
     )

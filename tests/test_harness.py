@@ -9,7 +9,7 @@ import pytest
 
 from companion.control.erc import ErcController
 from companion.geometry import polygon_edges, ray_distances
-from companion.scenario import load_scenario
+from companion.scenario import ObstacleSpec, load_scenario
 from sim_bridge import harness
 from sim_bridge.harness import cast_rays, fly, fly_many, plant_step
 
@@ -145,3 +145,30 @@ def test_command_line_bad_controller_is_one_line(capsys):
         harness.main(["open-field", "--controller", "mpc9000"])
     err = capsys.readouterr().err.strip().splitlines()
     assert exit_.value.code == 2 and len(err) == 1 and "mpc9000" in err[0]
+
+
+def test_the_stall_rule_watches_the_rearmost_drones_progress():
+    def first_stall(rear_x) -> float | None:
+        watch = harness.StallWatch(np.array([1.0, 0.0]), window_s=2.0, margin_m=0.5)
+        for k in range(100):
+            t = 0.1 * k
+            pos = np.array([[rear_x(t), 0.0, 5.0], [rear_x(t) + 3.0, 1.0, 5.0]])  # the front drone is irrelevant
+            if watch.stalled(t, pos):
+                return t
+        return None
+
+    assert first_stall(lambda t: 0.3 * t) is None  # slow but steady: 0.6 m per window
+    assert first_stall(lambda t: 0.3 * min(t, 3.0)) == pytest.approx(3.4)  # stops at 3 s: < 0.5 m gained from 3.4 s
+    assert first_stall(lambda t: 0.0) == pytest.approx(2.0)  # never moves: stalled once a whole window has passed
+
+
+def test_a_blocked_swarm_ends_as_stalled_and_a_free_one_at_the_goal(open_flight):
+    assert open_flight.ended == "goal" and open_flight.done
+    wall = ObstacleSpec(polygon=[(-4.0, -5.0), (-3.0, -5.0), (-3.0, 10.0), (-4.0, 10.0)])  # across the whole way
+    blocked = OPEN.with_drones(3).model_copy(update={"obstacles": [wall]})
+    f = fly(blocked, "erc", seed=1, tau=0.0, stall_window_s=3.0, time_limit=40.0)
+    assert f.ended == "stalled" and not f.done
+    assert f.t[-1] < 10.0  # at the wall after about 3 s, then one window
+    rear = f.positions[..., 0].min(axis=1)
+    assert rear[-1] - rear[-31] < 0.5 and rear[-1] > -6.0  # it did fly up to the wall first
+    assert fly(blocked, "erc", seed=1, tau=0.0, stall_window_s=None, time_limit=5.0).ended == "time limit"
