@@ -39,7 +39,7 @@ PAGE = os.sysconf("SC_PAGE_SIZE")
 SAMPLE_S = 1.0
 THREAD_SAMPLE_EVERY = 3  # thread-level breakdown every third sample: thousands of /proc files at N = 50
 COLUMNS = (
-    "drones", "controller", "formation", "bus", "range_m", "success", "outcome", "mission_miss_pct", "miss_pct", "worst_drone_miss_pct",
+    "drones", "controller", "formation", "range_m", "success", "outcome", "mission_miss_pct", "miss_pct", "worst_drone_miss_pct",
     "tick_ms_p50", "tick_ms_p99", "sim_rtf", "sim_late_pct", "sim_busy", "sim_tick_ms_p99", "cpu_total_pct",
     "cpu_sim_pct", "cpu_companion_mean_pct", "rss_total_mb", "startup_s", "travel_time_s", "load_before", "load_after",
 )  # fmt: skip
@@ -75,8 +75,6 @@ def _role(pid: int) -> str:
         return "companion"
     if "sim_bridge.sil.cli" in text:
         return "launcher"
-    if "companion.bus.router" in text:
-        return "router"
     return "other"  # e.g. gcc compiling the PRC solver on a cold cache
 
 
@@ -195,7 +193,7 @@ def fly(n: int, args: argparse.Namespace, out: Path) -> tuple[dict, dict]:
         sys.executable, "-m", "sim_bridge.sil.cli", "run", str(scenario), "--drones", str(n),
         "--controller", args.controller, "--out", str(out),
         "--mavlink-base-port", str(args.mavlink_base_port), "--zenoh-base-port", str(args.zenoh_base_port),
-        "--bus", args.bus, *(["--neighbour-range", str(args.neighbour_range)] if args.neighbour_range else []),
+        *(["--neighbour-range", str(args.neighbour_range)] if args.neighbour_range else []),
         *(["--timeout", str(args.timeout)] if args.timeout else []), *args.extra,
     ]  # fmt: skip
     load_before = _load()
@@ -213,7 +211,7 @@ def fly(n: int, args: argparse.Namespace, out: Path) -> tuple[dict, dict]:
     row: dict = {
         "drones": n,
         "controller": args.controller,
-        "bus": args.bus,
+        "formation": args.formation,
         "range_m": args.neighbour_range,
         "load_before": load_before,
         "load_after": _load(),
@@ -272,7 +270,6 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         help="grid (default: rows at the scenario's spacing, starting in the slots; see grid_scenario) or"
         " the scenario's own shape and starts",
     )
-    ap.add_argument("--bus", default="mesh", help="mesh or router (swarm-sil run --bus)")
     ap.add_argument("--neighbour-range", type=float, default=None, help="swarm-sil run --neighbour-range, m")
     ap.add_argument("--timeout", type=float, default=None, help="per flight, s (default: the scenario's)")
     ap.add_argument("--mavlink-base-port", type=int, default=24540)
@@ -290,7 +287,7 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
 
 def _main(argv: list[str] | None = None) -> int:
     args = _parse(argv)
-    out = args.out or Path("runs") / f"bench-scale-{args.controller}-{args.bus}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = args.out or Path("runs") / f"bench-scale-{args.controller}-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
     rows, notes = [], []
     for n in args.sizes:

@@ -1,6 +1,6 @@
 """`swarm-sil`: run a whole swarm in software-in-the-loop and score the flight.
 
-    swarm-sil run [SCENARIO] [--drones N] [--controller NAME] [--out DIR] [--bus mesh|router] [--neighbour-range M]
+    swarm-sil run [SCENARIO] [--drones N] [--controller NAME] [--out DIR] [--neighbour-range M]
     swarm-sil eval [--scenarios NAME,...] [--controllers NAME,...] [--seeds 1-10] [--plant lagged] [--out DIR]
 
 SCENARIO is a scenario file or the name of a bundled one (configs/scenarios/);
@@ -50,11 +50,6 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     run.add_argument("--timeout", type=float, default=None, help="seconds before giving up (default: the scenario's)")
     run.add_argument("--mavlink-base-port", type=int, default=14540, help="vehicle i uses UDP base+i (PX4 SITL: 14540)")
     run.add_argument("--zenoh-base-port", type=int, default=17447, help="drone i's Zenoh peer listens on TCP base+i")
-    run.add_argument(
-        "--bus",
-        default="mesh",
-        help="mesh (default: Zenoh peers connected to each other) or router (clients of one router on base+N)",
-    )
     run.add_argument(
         "--neighbour-range",
         type=float,
@@ -138,10 +133,6 @@ def _main(argv: list[str] | None = None) -> int:
     for flag, port in (("--mavlink-base-port", args.mavlink_base_port), ("--zenoh-base-port", args.zenoh_base_port)):
         if not 1024 <= port <= 65000:
             raise UserError(f"{flag} {port}: must be between 1024 and 65000")
-    from sim_bridge.sil.launcher import BUSES
-
-    if args.bus not in BUSES:
-        raise UserError(f"--bus {args.bus!r}: choose one of {', '.join(BUSES)}")
     if args.neighbour_range is not None and not args.neighbour_range > 0:
         raise UserError(f"--neighbour-range {args.neighbour_range}: must be a positive distance in metres")
     out = args.out or Path("runs") / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -160,7 +151,6 @@ def _main(argv: list[str] | None = None) -> int:
             mavlink_base_port=args.mavlink_base_port,
             zenoh_base_port=args.zenoh_base_port,
             timeout_s=args.timeout,
-            bus=args.bus,
             neighbour_range_m=args.neighbour_range,
         ),
         report=_progress_printer(),

@@ -1,8 +1,7 @@
 """`swarm-sil run`: the simulator plus one companion process per drone, watched and scored.
 
 The launcher writes one companion config per drone (MAVLink on the PX4 SITL port of
-its vehicle, Zenoh peers on loopback with explicit endpoints, or clients of one router:
-`BUSES`), starts `swarm-sim`,
+its vehicle, Zenoh peers on loopback with explicit endpoints), starts `swarm-sim`,
 waits for its ready line, starts the companions, and, as `swarm-ctl start` would, waits
 until every drone reports wait_start and starts them all at once. It then watches the
 ground-truth log until every drone is past the goal line, a collision happens, a process
@@ -84,15 +83,7 @@ class SilOptions:
     zenoh_base_port: int = 17447
     timeout_s: float | None = None
     swarm_id: str = "sil"
-    bus: str = "mesh"  # mesh: every peer connects to every other; router: clients of one router (see BUSES)
     neighbour_range_m: float | None = None  # the companions' zenoh.neighbour_range_m (None: every drone heard)
-
-
-# How the companions' Zenoh sessions meet. mesh: peers with explicit endpoints to each other, as in the
-# field without a router (each state sample goes out on N-1 links from the publisher). router: one
-# `companion.bus.router` process on zenoh base port + N, every drone its client (one link per drone;
-# the router fans out in Rust), as the README's router deployment.
-BUSES = ("mesh", "router")
 
 
 def _check_port_free(kind: int, port: int, flag: str) -> None:
@@ -109,25 +100,16 @@ def _check_port_free(kind: int, port: int, flag: str) -> None:
 
 
 def zenoh_endpoint(opt: SilOptions, drone_id: int) -> str:
-    """Drone `drone_id`'s listening endpoint (mesh); drone id N is the router's port (router)."""
     return f"tcp/127.0.0.1:{opt.zenoh_base_port + drone_id}"
-
-
-def operator_endpoints(opt: SilOptions) -> list[str]:
-    n = opt.scenario.swarm.drones
-    return [zenoh_endpoint(opt, n)] if opt.bus == "router" else [zenoh_endpoint(opt, i) for i in range(n)]
 
 
 def _zenoh_section(opt: SilOptions, drone_id: int) -> dict:
     n = opt.scenario.swarm.drones
-    if opt.bus == "router":
-        zenoh = {"mode": "client", "connect": [zenoh_endpoint(opt, n)]}
-    else:
-        zenoh = {
-            "listen": [zenoh_endpoint(opt, drone_id)],
-            "connect": [zenoh_endpoint(opt, j) for j in range(n) if j != drone_id],
-        }
-    zenoh["multicast_scouting"] = False
+    zenoh = {
+        "listen": [zenoh_endpoint(opt, drone_id)],
+        "connect": [zenoh_endpoint(opt, j) for j in range(n) if j != drone_id],
+        "multicast_scouting": False,
+    }
     if opt.neighbour_range_m is not None:
         zenoh["neighbour_range_m"] = opt.neighbour_range_m
     return zenoh
@@ -193,8 +175,6 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
         _check_port_free(socket.SOCK_DGRAM, opt.mavlink_base_port + i, "--mavlink-base-port")
         _check_port_free(socket.SOCK_DGRAM, opt.mavlink_base_port + VEHICLE_PORT_OFFSET + i, "--mavlink-base-port")
         _check_port_free(socket.SOCK_STREAM, opt.zenoh_base_port + i, "--zenoh-base-port")
-    if opt.bus == "router":
-        _check_port_free(socket.SOCK_STREAM, opt.zenoh_base_port + n, "--zenoh-base-port")
     (opt.out / "logs").mkdir(parents=True, exist_ok=True)
     (opt.out / "configs").mkdir(parents=True, exist_ok=True)
     truth_path = opt.out / "truth.csv"
@@ -214,15 +194,6 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
         signal.signal(sig, _interrupt)
     started = time.monotonic()
     try:
-        if opt.bus == "router":
-            router = procs.start(
-                "router",
-                "companion.bus.router",
-                ["--listen", zenoh_endpoint(opt, n)],
-                opt.out / "logs" / "router.log",
-                stdout_pipe=True,
-            )
-            _wait_ready(router, opt.out / "logs" / "router.log", b"swarm router ready", "the Zenoh router")
         sim = procs.start(
             "sim",
             "sim_bridge.sim_main",
@@ -237,14 +208,14 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
         start_info["sim_nice"] = os.getpriority(os.PRIO_PROCESS, sim.pid)
         _start_companions(opt, procs)
         start_info["launched_s"] = round(time.monotonic() - started, 2)
-        with SwarmControl(opt.swarm_id, operator_endpoints(opt)) as ctl:
+        with SwarmControl(opt.swarm_id, [zenoh_endpoint(opt, i) for i in range(n)]) as ctl:
             outcome = start_swarm(ctl, opt, procs, start_info)
             start_info["startup_s"] = round(time.monotonic() - started, 2)  # launch to every drone started
             outcome = outcome or _watch_flight(opt, procs, truth_path, ctl, report)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: stop everything, still score what was flown
         outcome = "interrupted"
     finally:
-        # companions first: each puts its vehicle in hold; then the simulator flushes its log (and the router)
+        # companions first: each puts its vehicle in hold; then the simulator flushes its log
         procs.stop(names=[f"drone-{i}" for i in range(n)])
         procs.stop()
     track = read_truth(truth_path, n) if truth_path.exists() else stack_rows([], n)
