@@ -9,8 +9,9 @@ from one computation:
 - trajectories-<scenario>[-n<drones>].png: one panel per controller, its first seed's paths
   over the obstacles with formation snapshots;
 - solve_times.png: one solve-time histogram per controller, every tick of every flight;
-- swarm_size.png (thesis Fig. 4.6, a sweep only): mean order, formation error and success
-  rate against the swarm size, one line per controller and scenario (the table's cells).
+- swarm_size.png (thesis Fig. 4.6, a sweep only): mean order, formation error (whole
+  mission, and steady: the thesis' figure), and success rate against the swarm size, one
+  line per controller and scenario (the table's cells).
 """
 
 from __future__ import annotations
@@ -126,7 +127,8 @@ def _solve_times(solve: dict[str, list[np.ndarray]]):
 
 
 def _swarm_size(cells: list[dict]):
-    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    keys = ("mean_order", "mean_formation_error_m", "steady_formation_error_m", "success_rate")
+    fig, axes = plt.subplots(len(keys), 1, figsize=(8, 10), sharex=True)
     scenarios = list(dict.fromkeys(c["scenario"] for c in cells))
     controllers = list(dict.fromkeys(c["controller"] for c in cells))
     colours = {c: f"C{i}" for i, c in enumerate(controllers)}
@@ -137,14 +139,16 @@ def _swarm_size(cells: list[dict]):
             )
             n = [int(x["drones"]) for x in cs]
             style = {"color": colours[c], "ls": LINESTYLES[s_i % len(LINESTYLES)], "marker": "o", "ms": 3}
-            for ax, key in zip(axes, ("mean_order", "mean_formation_error_m", "success_rate"), strict=True):
+            for ax, key in zip(axes, keys, strict=True):
                 y = [np.nan if x[key] in (None, "") else float(x[key]) for x in cs]
                 ax.plot(n, y, label=f"{c}, {s}", **style)
     axes[0].set_ylabel("mean order Φ")
-    axes[1].set_ylabel("mean formation error (m)")
-    axes[2].set_ylabel("success rate")
-    axes[2].set_ylim(-0.05, 1.05)
-    axes[2].set_xlabel("drones")
+    axes[1].set_ylabel("formation error (m)")
+    axes[2].set_ylabel("steady formation error (m)")
+    axes[3].set_ylabel("success rate")
+    axes[3].set_ylim(-0.05, 1.05)
+    axes[3].set_xlabel("drones")
+    axes[3].set_xticks(sorted({int(c["drones"]) for c in cells}))
     axes[0].legend(fontsize=7, ncol=2)
     axes[0].set_title("effect of the swarm size (thesis Fig. 4.6)")
     fig.tight_layout()

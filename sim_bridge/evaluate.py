@@ -56,6 +56,7 @@ METRIC_KEYS = (
     "mean_order",
     "mean_speed_mps",
     "mean_formation_error_m",
+    "steady_formation_error_m",
     "acceleration_cost",
     "travel_time_s",
 )
@@ -64,7 +65,7 @@ FLIGHT_COLUMNS = (
     "solve_ms_p50", "solve_ms_p99", "wall_s", "log",
 )  # fmt: skip
 FLIGHTS_DIR = "flights"  # OUT/flights/<name>.npz, one per flight (sim_bridge.eval_log)
-MEAN_KEYS = ("mean_order", "mean_speed_mps", "mean_formation_error_m", "acceleration_cost")
+MEAN_KEYS = ("mean_order", "mean_speed_mps", "mean_formation_error_m", "steady_formation_error_m", "acceleration_cost")
 CELL_COLUMNS = (
     "scenario",
     "controller",
@@ -90,6 +91,7 @@ MD_COLUMNS = {
     "mean_order": ("order", "{:.3f}"),
     "mean_speed_mps": ("speed [m/s]", "{:.3f}"),
     "mean_formation_error_m": ("formation err [m]", "{:.3f}"),
+    "steady_formation_error_m": ("steady err [m]", "{:.3f}"),
     "acceleration_cost": ("accel cost", "{:.1f}"),
     "min_separation_m": ("min sep [m]", "{:.3f}"),
     "min_obstacle_clearance_m": ("min clearance [m]", "{:.3f}"),
