@@ -51,14 +51,19 @@ PROGRESS_S = 1.0  # how often the flight's progress is reported
 DRONES_READY_TIMEOUT_S = 60.0
 DRONES_READY_S_PER_DRONE = 5.0
 POLL_S = 0.25
+# lifecycle phases (companion.daemon.lifecycle.TERMINAL) in which a drone flies no more by itself: when
+# every drone is in one, the flight is over (e.g. all held by their controller-overrun failsafe)
+STOPPED_PHASES = frozenset({"done", "overridden", "failsafe", "failed"})
 # The simulator stands in for N autopilots, each on its own board: the companions it serves share its
 # cores here and must not starve it (a stalled loop skips physics and times out offboard links). It
 # runs at this niceness when the launcher may raise priority (root or CAP_SYS_NICE), else as usual.
 SIM_NICE = -10
-# Companions are started a few at a time: each interpreter imports for seconds of CPU before its first
-# tick, and N of them at once starve the simulator and the companions already flying. The next one
-# starts when one of those booting says its first phase change (it hears its autopilot), or after BOOT_WAIT_S.
-BOOTING_AT_ONCE = max(1, os.cpu_count() or 1)
+# Companions are started at most BOOTING_AT_ONCE at a time: each interpreter imports for seconds of CPU
+# before its first tick, and 20 or 50 of them at once starve everything else for minutes. The next one
+# starts when one of those booting says its first phase change (it hears its autopilot), or after
+# BOOT_WAIT_S. Eight: a default 5-drone flight starts all at once, as before (two at a time, it took
+# 41 s to start against 28-33 s, at load 7-9: a boot also waits up to 1 s for the autopilot's heartbeat).
+BOOTING_AT_ONCE = 8
 BOOT_WAIT_S = 20.0
 
 
@@ -346,7 +351,7 @@ def _dead(procs: ProcessGroup) -> str | None:
 def _watch_flight(
     opt: SilOptions, procs: ProcessGroup, truth_path: Path, ctl: SwarmControl, report: Callable[[Progress], None] | None
 ) -> str:
-    """Why the flight ended: all past the goal, a collision, a dead process, or the timeout."""
+    """Why the flight ended: all past the goal, a collision, a dead process, every drone stopped, the timeout."""
     watch = Watch(truth_path, opt.scenario)
     limit = _timeout(opt.scenario, opt.timeout_s)
     deadline = time.monotonic() + limit
@@ -356,17 +361,21 @@ def _watch_flight(
             return reason
         if time.monotonic() > deadline:
             return f"timeout after {limit:.0f} s"
-        if report is not None and time.monotonic() >= next_report:
-            statuses = ctl.status(timeout=0.2).values()
-            report(
-                Progress(
-                    watch.latest_t - float(watch.rows[0]["t"]) if watch.rows else 0.0,
-                    dict(collections.Counter(s.ctl_mode for s in statuses if s.phase == "mission")),
-                    dict(collections.Counter(s.phase for s in statuses)),
-                    watch.min_separation,
-                    watch.min_clearance,
+        if time.monotonic() >= next_report:
+            answers = ctl.status(timeout=0.2)
+            statuses = answers.values()
+            if len(answers) == opt.scenario.swarm.drones and all(s.phase in STOPPED_PHASES for s in statuses):
+                return "every drone stopped flying (" + ", ".join(sorted({s.phase for s in statuses})) + ")"
+            if report is not None:
+                report(
+                    Progress(
+                        watch.latest_t - float(watch.rows[0]["t"]) if watch.rows else 0.0,
+                        dict(collections.Counter(s.ctl_mode for s in statuses if s.phase == "mission")),
+                        dict(collections.Counter(s.phase for s in statuses)),
+                        watch.min_separation,
+                        watch.min_clearance,
+                    )
                 )
-            )
             next_report = time.monotonic() + PROGRESS_S
         time.sleep(POLL_S)
 
