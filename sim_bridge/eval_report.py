@@ -56,7 +56,12 @@ def write_eval_report(report: Path, out: Path, rows: list[dict], cells: list[dic
     if sweep:
         plots.append(_save(_swarm_size(cells), report, "swarm_size.png"))
     index = report / "index.html"
-    index.write_text(html_page("swarm-sil eval", markdown_to_html(table_md), plots), encoding="utf-8")
+    plants = ", ".join(dict.fromkeys(r["plant"] for r in rows))
+    links = (
+        f"<p>{len(rows)} flights, plant {html.escape(plants)}: <a href='../table.csv'>table.csv</a>,"
+        " <a href='../flights.csv'>flights.csv</a> (one row per flight), <a href='../flights/'>flights/</a> (their logs)</p>"
+    )
+    index.write_text(html_page("swarm-sil eval", markdown_to_html(table_md) + "\n" + links, plots), encoding="utf-8")
     return index
 
 

@@ -62,7 +62,7 @@ METRIC_KEYS = (
 )
 FLIGHT_COLUMNS = (
     "scenario", "controller", "plant", "drones", "seed", "ended", *METRIC_KEYS,
-    "solve_ms_p50", "solve_ms_p99", "wall_s", "log",
+    "solve_ms_p50", "solve_ms_p99", "wall_s", "cpu_s", "log",
 )  # fmt: skip
 FLIGHTS_DIR = "flights"  # OUT/flights/<name>.npz, one per flight (sim_bridge.eval_log)
 MEAN_KEYS = ("mean_order", "mean_speed_mps", "mean_formation_error_m", "steady_formation_error_m", "acceleration_cost")
@@ -115,6 +115,7 @@ class FlightRow:
     solve_ms_p50: float
     solve_ms_p99: float
     wall_s: float
+    cpu_s: float  # the worker's CPU time for the flight: the cost on a machine shared with others
     log: str  # the flight's log, relative to OUT ("" when not logged)
 
     def as_dict(self) -> dict:
@@ -129,6 +130,7 @@ class FlightRow:
             "solve_ms_p50": self.solve_ms_p50,
             "solve_ms_p99": self.solve_ms_p99,
             "wall_s": self.wall_s,
+            "cpu_s": self.cpu_s,
             "log": self.log,
         }
 
@@ -174,7 +176,7 @@ class Job:
 
 def run_job(job: Job) -> FlightRow:
     """Fly, score and (with a log_dir) log one flight; the row and the log come from one LoggedFlight."""
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     flight = PLANTS[job.plant](job.scenario, job.controller, job.seed, job.time_limit, job.plant)
     m = flight.metrics()
     log = ""
@@ -194,6 +196,7 @@ def run_job(job: Job) -> FlightRow:
         float(np.percentile(solve_ms, 50)),
         float(np.percentile(solve_ms, 99)),
         time.perf_counter() - t0,
+        time.process_time() - cpu0,
         log,
     )
 
@@ -388,7 +391,7 @@ def _progress(i: int, total: int, row: FlightRow, sweep: bool) -> str:
         f"[{i:>{len(str(total))}}/{total}] {outcome} {row.scenario}{size} {row.controller} seed {row.seed}"
         f" ({row.ended}): travel {f('travel_time_s', '{:.1f}')} s, min sep {f('min_separation_m', '{:.2f}')} m, "
         f"clearance {f('min_obstacle_clearance_m', '{:.2f}')} m, solve p50 {row.solve_ms_p50:.2f} ms "
-        f"({row.wall_s:.1f} s)"
+        f"({row.wall_s:.1f} s, CPU {row.cpu_s:.1f} s)"
     )
 
 
@@ -451,6 +454,7 @@ def main(args) -> int:
         "plant": grid.plant,
         "time_limit_s": args.time_limit,
         "flights_wall_s": flown_s,
+        "flights_cpu_s": sum(r["cpu_s"] for r in rows),
         "wall_s": time.perf_counter() - t0,
     }
     (out / "grid.json").write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
