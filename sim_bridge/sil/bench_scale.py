@@ -8,7 +8,7 @@ from the companions' flight logs and the simulator's loop line (both summarised 
 `metrics.json` under `realtime`), startup and success from `metrics.json`. Only CPU and
 memory are measured from outside, by reading /proc for the run's process tree every second
 (a thread-level breakdown every few seconds), because a process cannot see the others.
-CPU % is over the window in which every drone was in its mission (100 % = one core).
+CPU % is over the window in which every drone was in its mission, else any drone (100 % = one core).
 
 The load average before and after each run is printed with it: on a shared machine other
 work inflates misses and CPU, and the table is only comparable at a similar load.
@@ -221,7 +221,9 @@ def fly(n: int, args: argparse.Namespace, out: Path) -> tuple[dict, dict]:
         return {**row, "success": False, "outcome": f"no metrics.json (exit {proc.returncode})"}, {}
     m = json.loads(metrics_path.read_text())
     comp, sim = m["realtime"]["companion"], m["realtime"]["sim_mission"] or {}
-    window = m["realtime"]["mission_window"]
+    # CPU over the window in which every drone flew; if they never all did (e.g. held by their overrun
+    # failsafe one by one), over the window in which any did
+    window = m["realtime"]["mission_window"] or m["realtime"].get("any_mission_window")
     cpu = sampler.cpu_pct(*window) if window else {}
     threads = sampler.thread_pct(*window) if window else {}
     row.update(

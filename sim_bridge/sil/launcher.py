@@ -239,16 +239,22 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
     return metrics
 
 
-def mission_window(logs: Path, n: int) -> tuple[float, float] | None:
-    """Wall-clock times between which every drone was in its mission phase (their flight logs' ticks)."""
+def mission_window(logs: Path, n: int, every: bool = True) -> tuple[float, float] | None:
+    """Wall-clock times between which every drone (or, `every=False`, any drone) was in its mission phase
+    (their flight logs' ticks)."""
     firsts, lasts = [], []
     for i in range(n):
         ts = [r["t"] for r in _ticks(logs, i) if r.get("phase") == "mission"]
         if not ts:
-            return None
+            if every:
+                return None
+            continue
         firsts.append(ts[0])
         lasts.append(ts[-1])
-    return (max(firsts), min(lasts)) if min(lasts) > max(firsts) else None
+    if not firsts:
+        return None
+    a, b = (max(firsts), min(lasts)) if every else (min(firsts), max(lasts))
+    return (a, b) if b > a else None
 
 
 def _ticks(logs: Path, i: int) -> list[dict]:
@@ -313,7 +319,13 @@ def realtime_summary(logs: Path, n: int) -> dict:
             "busy": round(sum(w["busy"] * w["wall_s"] for w in inside) / wall, 4),
             "tick_ms_p99_worst_window": max(w["tick_ms_p99"] for w in inside),
         }
-    return {"companion": companion, "sim": whole, "sim_mission": mission_sim, "mission_window": span}
+    return {
+        "companion": companion,
+        "sim": whole,
+        "sim_mission": mission_sim,
+        "mission_window": span,
+        "any_mission_window": mission_window(logs, n, every=False),
+    }
 
 
 def _start_companions(opt: SilOptions, procs: ProcessGroup) -> None:
