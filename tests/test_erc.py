@@ -75,6 +75,15 @@ def test_a_close_wall_pushes_away():
     assert d.velocity[1] > 0.2
 
 
+def test_an_obstacle_pushes_once_however_many_returns_it_gives():
+    """M_i holds one point per obstacle (eqs. 3.11-3.12): a denser scan must not push harder."""
+    sparse, dense = wall(-1, 1, 2.7, n=11), wall(-1, 1, 2.7, n=81)
+    push = [ErcController(SETUP).decide(obs(points=w)).diagnostics["obstacle_push"] for w in (sparse, dense)]
+    assert push[0] > 0.2 and push[1] == pytest.approx(push[0], rel=0.05)
+    both = ErcController(SETUP).decide(obs(points=np.vstack([wall(-1, 1, 2.7), wall(-1, 1, 3.3)])))
+    assert abs(both.velocity[1]) < 1e-9  # two walls as close: their pushes cancel
+
+
 def test_a_close_neighbour_pushes_away():
     d = ErcController(SETUP).decide(obs(velocity=(1.0, 0.0, 0.0), neighbours=[nb(1, (0.0, 3.45, 5.0))]))
     assert d.velocity[1] < -0.2

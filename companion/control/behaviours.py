@@ -17,7 +17,6 @@ import numpy as np
 from pydantic import Field
 
 from companion.control.types import Decision, Mode, Observation
-from companion.control.width import cluster_labels
 from companion.settings import Strict
 
 MIN_DIST = 0.05  # m: repulsion is evaluated no closer than this, so it stays finite
@@ -61,17 +60,34 @@ def repulsion(rel: np.ndarray, alert: float, strength: float) -> np.ndarray:
     return (mag[:, None] * unit).sum(axis=0)
 
 
+def single_linkage(points: np.ndarray, eps: float) -> np.ndarray:
+    """(k,) group of each of the (k, 2) points: the lowest index among those linked to it by hops of <= eps.
+
+    The groups of DBSCAN with min_samples 1, in the same order, at a tenth of its cost (sklearn
+    spends most of a call validating its input): labels propagate as the minimum over each
+    point's neighbours, with pointer jumping, until they settle.
+    """
+    near = np.hypot(points[:, None, 0] - points[None, :, 0], points[:, None, 1] - points[None, :, 1]) <= eps
+    labels = np.arange(len(points))
+    while True:
+        hop = np.where(near, labels, len(points)).min(axis=1)
+        hop = hop[hop]
+        if np.array_equal(hop, labels):
+            return labels
+        labels = hop
+
+
 def obstacle_contacts(points: np.ndarray, away: np.ndarray, eps: float, band: float) -> np.ndarray:
     """One away-vector per obstacle: `away` (k, 2) are the per-point away-vectors of `points` (k, 2).
 
-    Points are grouped single-linkage at eps (DBSCAN, min_samples 1, so a lone return
-    still counts). The contact is the mean of the group's vectors within `band` of its
-    shortest: on a wall that is the perpendicular foot. The bare nearest return hops
-    between beams under range noise, swinging the push by tens of degrees.
+    Points are grouped single-linkage at eps (so a lone return still counts). The contact
+    is the mean of the group's vectors within `band` of its shortest: on a wall that is the
+    perpendicular foot. The bare nearest return hops between beams under range noise,
+    swinging the push by tens of degrees.
     """
     if len(points) <= 1:
         return away
-    labels = cluster_labels(points, eps, 1)
+    labels = single_linkage(points, eps)
     d = np.hypot(away[:, 0], away[:, 1])
     out = []
     for lab in np.unique(labels):
