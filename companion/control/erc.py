@@ -22,7 +22,7 @@ form then comes from chapter 4 or the authors' code (duynamrcv/erc), as said.
 - Saturation, eq. 3.18: u = u~ min(|u~|, u_max)/|u~|, u~(k+1) = (v~(k+1) - v~(k))/tau, then the
   speed at v_max [damaged: which velocity v~(k) is, and the step between; read as the authors'
   code does: from the current velocity, v(k) + u tau cut at v_max] -> `behaviours.bounded_command`.
-- Constraints: r_a <= r_s (section 3.2.1) and d_ref > 2r: a ValueError otherwise.
+- Constraints: r_a <= r_s (section 3.2) and d_ref > 2r (3.3.1): a ValueError otherwise.
 - Parameters (section 3.4.1): r_a = 3r, d_ref = 1 m (5r here), tau = 0.1 s; the gains
   {k_f, k_t, k_i, k_o} came from an evolutionary search the thesis does not print.
 - V-wing reconfiguration is chapter 2's (`vshape.py`): ERC flies a V as the slots of shape "v".
