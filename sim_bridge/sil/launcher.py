@@ -376,8 +376,10 @@ def _watch_flight(
         if time.monotonic() >= next_report:
             answers = ctl.status(timeout=0.2)
             statuses = answers.values()
-            if len(answers) == opt.scenario.swarm.drones and all(s.phase in STOPPED_PHASES for s in statuses):
-                return "every drone stopped flying (" + ", ".join(sorted({s.phase for s in statuses})) + ")"
+            phases = {s.phase for s in statuses}
+            # all done: the truth log (a moment behind the bus) is about to say they are past the goal line
+            if len(answers) == opt.scenario.swarm.drones and phases <= STOPPED_PHASES and phases != {"done"}:
+                return "every drone stopped flying (" + ", ".join(sorted(phases)) + ")"
             if report is not None:
                 report(
                     Progress(
