@@ -20,7 +20,13 @@ Where we go beyond the thesis, and why:
 - The measured velocity is clipped to v_max before the solve, so the bounds are
   always feasible (u = 0 keeps |v|); an answer that is still not usable, or a solve
   past its time budget, is replaced by the previous plan shifted in time (if recent)
-  or by braking at u_max, flagged "fallback-..." in the Decision's status.
+  or by braking at u_max, flagged "fallback-..." in the Decision's status. The budget
+  is on the solve's own work (its thread's CPU time), not the wall clock: a solve that
+  the OS preempted has done nothing wrong, and its lateness is the tick's, which the
+  daemon's deadline watch counts and acts on. So a flight in lockstep (`swarm-sil
+  eval`) is the same on a loaded machine as on an idle one; on the wall clock one
+  preempted solve under a load of 60 on 2 cores changed a passage-2 flight's formation
+  error from 0.31 to 0.51 m.
 Altitude is held with a bounded P term, as in ERC; yaw is not an output.
 
 `reconfigure=False` is PFC, the thesis' predictive formation control without
@@ -81,7 +87,9 @@ class PrcParams(ReconfigurationTuning):
     block_range: float = Field(default=2.5, ge=0.0, description="a facing wall this far ahead in the corridor blocks")
     block_corridor: float | None = Field(default=None, gt=0.0, description="corridor half-width, m (r + 0.15)")
     solver: str = Field(default=DEFAULT_VARIANT, description="solver variant (see prc.solver.VARIANTS)")
-    time_budget_s: float = Field(default=0.05, gt=0.0, description="a slower solve is replaced by the fallback")
+    time_budget_s: float = Field(
+        default=0.05, gt=0.0, description="a solve that worked longer (CPU s) is replaced by the fallback"
+    )
     plan_max_age_s: float = Field(default=0.6, ge=0.0, description="the previous plan is reused this long at most")
     reconfigure: bool = Field(default=True, description="False: PFC, the full formation always (kappa 1)")
 
@@ -357,7 +365,7 @@ class PrcController:
             "nlp_time_s": res.solve_time_s,
             "cost": res.cost if math.isfinite(res.cost) else -1.0,
         }
-        if not res.ok or res.solve_time_s > prm.time_budget_s:
+        if not res.ok or res.cpu_time_s > prm.time_budget_s:
             why = res.why if not res.ok else "overrun"
             if res.ok:
                 self._u = res.u  # too late for this tick, still the best warm start for the next

@@ -225,8 +225,9 @@ class SolveResult:
     u: np.ndarray  # (2, P) accelerations
     ok: bool
     why: str  # "ok", or what was wrong with the answer
-    solve_time_s: float
+    solve_time_s: float  # wall clock
     cost: float
+    cpu_time_s: float = 0.0  # this thread's CPU time: the solve's own work, whatever else the machine runs
 
 
 class PrcSolver:
@@ -266,7 +267,7 @@ class PrcSolver:
     def solve(self, pvec: np.ndarray, u_guess: np.ndarray) -> SolveResult:
         """Solve from the best of the candidate starts (`start`); an answer worse than its start is not kept."""
         P = self.problem.dims.horizon
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         try:
             if not np.all(np.isfinite(pvec)):
                 raise RuntimeError("non-finite parameters")
@@ -278,17 +279,17 @@ class PrcSolver:
             out = self.fn(x0=x0, p=pvec, lbx=-box, ubx=box, lam_x0=0.0)
         except RuntimeError as exc:  # CasADi refuses NaN inputs, a QP blows up, ...
             return SolveResult(np.zeros((2, P)), False, f"error: {str(exc).splitlines()[0][:60]}", 0.0, np.nan)
-        dt = time.perf_counter() - t0
+        dt, cpu = time.perf_counter() - t0, time.thread_time() - c0
         x = np.asarray(out["x"]).ravel()
         f = float(out["f"][0])
         if not (np.all(np.isfinite(x)) and np.isfinite(f)):
-            return SolveResult(x.reshape(P, 2).T, False, "non-finite", dt, f)
+            return SolveResult(x.reshape(P, 2).T, False, "non-finite", dt, f, cpu)
         if np.any(np.abs(x) > box * 1.01 + 1e-6):
             # qrqp's last step of an unfinished SQP can leave the box by a little: clip it back
             x = np.clip(x, -box, box)
             f = self._cost(x, pvec)
         if not f <= f0:  # an unfinished SQP can end worse than it began: keep the start, re-solved next tick
             if not np.isfinite(f0):
-                return SolveResult(x.reshape(P, 2).T, False, "infeasible", dt, f)
+                return SolveResult(x.reshape(P, 2).T, False, "infeasible", dt, f, cpu)
             x, f = x0, f0
-        return SolveResult(x.reshape(P, 2).T, True, "ok", dt, f)
+        return SolveResult(x.reshape(P, 2).T, True, "ok", dt, f, cpu)
