@@ -13,6 +13,7 @@ only, the flight's `eval_series.Series` in float32 (`series_*`), computed in the
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -50,9 +51,15 @@ class LoggedFlight:
         return np.concatenate(parts) if parts else np.zeros(0)
 
 
+def file_safe(name: str) -> str:
+    """A scenario's name as part of a file name (a user's scenario may name itself anything)."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", name)
+
+
 def flight_name(scenario: str, controller: str, plant: str, seed: int, drones: int | None) -> str:
     """The log's file name; `drones` only in a swarm-size sweep."""
-    return f"{scenario}-{controller}-{plant}-s{seed}" + (f"-n{drones}" if drones is not None else "") + ".npz"
+    n = f"-n{drones}" if drones is not None else ""
+    return f"{file_safe(scenario)}-{controller}-{plant}-s{seed}{n}.npz"
 
 
 def save_flight(path: Path, f: LoggedFlight, series: Series) -> None:

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_bridge.eval_log import LoggedFlight, load_flight, load_series
+from sim_bridge.eval_log import LoggedFlight, file_safe, load_flight, load_series
 from sim_bridge.eval_series import Series, window
 from sim_bridge.report import SNAPSHOT_S, draw_solve_times, draw_trajectories, html_page, label_performance, plt, save
 from sim_bridge.sil.scoring import ERROR_STEP_S
@@ -43,7 +43,7 @@ def write_eval_report(report: Path, out: Path, rows: list[dict], cells: list[dic
     plots: list[str] = []
     solve: dict[str, list[np.ndarray]] = {}
     for (scenario, n), by_controller in groups.items():
-        tag = f"{scenario}-n{n}" if sweep else scenario
+        tag = file_safe(f"{scenario}-n{n}" if sweep else scenario)
         title = f"{scenario}, {n} drones"
         flights = {c: [load_flight(p) for p in paths] for c, paths in by_controller.items()}
         series = {c: [load_series(p) for p in paths] for c, paths in by_controller.items()}

@@ -1,24 +1,28 @@
-"""`swarm-sil eval`: scenario x controller x seed grids in-process, scored like the SIL, as a table.
+"""`swarm-sil eval`: scenario x size x controller x seed grids in-process, scored like the SIL, as a table.
 
 The thesis' Table 4.1 columns (success rate, mean order, mean speed, mean formation
-error, acceleration cost) plus worst separation and clearance, travel time and solve
-time, per (scenario, controller) cell. Every flight is `sim_bridge.harness.fly` (the
-same controllers by registry name, the same scenario files, lockstep, faster than real
-time) and `Flight.metrics()` (the SIL's scoring), so a cell here and a `swarm-sil run`
-disagree only by the plant and the transport.
+error, acceleration cost) plus the steady formation error, worst separation and
+clearance, travel time and solve time, per (scenario, controller, plant, drones) cell.
+Every flight is a plant's closed loop (`sim_bridge.harness.fly` for the point masses:
+the same controllers by registry name, the same scenario files, lockstep, faster than
+real time) scored by the SIL's scoring, so a cell here and a `swarm-sil run` disagree
+only by the plant and the transport. `--drones` flies every scenario at each size
+(`Scenario.with_drones`).
 
 Plants (`PLANTS`, each a function (scenario, controller, seed, time_limit, name) ->
-`FlightRow`): "ideal" is the harness' double integrator with tau = 0 (velocity =
+`LoggedFlight`): "ideal" is the harness' double integrator with tau = 0 (velocity =
 command), "lagged" its first-order lag (`harness.PLANT_TAU`, bounded acceleration),
-"jsbsim" the simulator's own vehicles in lockstep (`sim_bridge.eval_jsbsim`).
+"jsbsim" the simulator's own vehicles in lockstep (`sim_bridge.eval_jsbsim`). Each
+ends at the goal, stalled (`harness.StallWatch`) or at the time limit.
 
 Outputs in OUT: `flights.csv` (one row per flight, written as flights finish so an
-interrupted grid keeps them, rewritten in grid order at the end), `table.csv` and
-`table.md` (one row per cell). Cell values, each recomputable from flights.csv:
-success k/n; means over flights of order, speed, formation error and acceleration
-cost (flights where the metric is defined); travel time mean over successful flights;
-min separation and clearance the worst flight's; solve p50 the median of the flights'
-p50, p99 the worst flight's p99.
+interrupted grid keeps them, rewritten in grid order at the end), `flights/*.npz` (each
+flight's log, `sim_bridge.eval_log`: the row is recomputable from it), `table.csv` and
+`table.md` (one row per cell), `report/` (`sim_bridge.eval_report`). Cell values, each
+recomputable from flights.csv: success k/n; means over flights of order, speed, the
+formation errors and acceleration cost (flights where the metric is defined); travel
+time mean over successful flights; min separation and clearance the worst flight's;
+solve p50 the median of the flights' p50, p99 the worst flight's p99.
 """
 
 from __future__ import annotations
