@@ -21,11 +21,11 @@ import sys
 from pydantic import ValidationError
 
 from companion.errors import UserError, run_cli
-from companion.link.px4 import OFFBOARD_PORT_BASE, VEHICLE_PORT_OFFSET
+from companion.link.px4 import OFFBOARD_PORT_BASE
 from companion.scenario import DEFAULT_SCENARIO, load_scenario
 from companion.settings import validation_message
 from sim_bridge.personality import PERSONALITIES
-from sim_bridge.simulator import Simulator
+from sim_bridge.simulator import Simulator, local_port_offset
 
 
 class _Parser(argparse.ArgumentParser):
@@ -43,7 +43,7 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
         "--base-port",
         type=int,
         default=OFFBOARD_PORT_BASE,
-        help="vehicle i sends to base+i from base+40+i (default: %(default)s)",
+        help="vehicle i sends to base+i from base+40+i, from base+N+i beyond 40 vehicles (default: %(default)s)",
     )
     p.add_argument("--truth-log", default=None, help="write ground truth CSV (20 Hz) to this path")
     p.add_argument(
@@ -116,9 +116,9 @@ def _main(argv: list[str] | None = None) -> int:
         raise UserError(f"--vehicles {n}: need at least 1 vehicle")
     if n > 64:
         raise UserError(f"--vehicles {n}: at most 64 vehicles (MAVLink system ids and ports)")
-    if not 1024 <= a.base_port <= 65535 - VEHICLE_PORT_OFFSET - n:
+    if not 1024 <= a.base_port <= 65535 - local_port_offset(n) - n:
         raise UserError(
-            f"--base-port {a.base_port}: must leave room for ports base..base+{VEHICLE_PORT_OFFSET + n - 1} (1024..65535)"
+            f"--base-port {a.base_port}: must leave room for ports base..base+{local_port_offset(n) + n - 1} (1024..65535)"
         )
     if a.duration is not None and not a.duration > 0:
         raise UserError(f"--duration {a.duration}: must be a positive number of seconds")

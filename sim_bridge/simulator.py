@@ -21,6 +21,7 @@ import numpy as np
 
 from companion.errors import UserError
 from companion.frames import GeoOrigin
+from companion.link.px4 import VEHICLE_PORT_OFFSET
 from companion.scenario import Scenario
 from sim_bridge.collisions import Contact, ContactDetector
 from sim_bridge.fleet import Fleet, Wind
@@ -32,6 +33,15 @@ from sim_bridge.truth_log import TruthLog
 from sim_bridge.vehicle import Vehicle
 
 TICK_S = 0.02
+
+
+def local_port_offset(vehicles: int) -> int:
+    """Vehicle i sends from base + this + i. PX4 SITL's 40 (14580+i) up to 40 vehicles; beyond, the
+    send-from ports would run into the companions' base+i (vehicle 40 would take drone 40's port), so
+    they start right after them."""
+    return max(VEHICLE_PORT_OFFSET, vehicles)
+
+
 LOOP_WINDOW_S = 10.0  # how often run() logs how well it keeps real time
 
 
@@ -71,11 +81,14 @@ class Simulator:
         heading = math.atan2(ux, uy)  # face the travel direction (NED yaw from north)
         self.vehicles: list[Vehicle] = []
         self.endpoints: list[VehicleEndpoint] = []
-        for i, start in enumerate(scenario.start_positions()):
+        starts = scenario.start_positions()
+        n = len(starts)
+        for i, start in enumerate(starts):
             v = Vehicle(
                 start, _params(personality, param_values or {}), heading, personality=personality, boot_time=boot
             )
             ep = VehicleEndpoint(i, v, lidar, geo, base_port, boot, on_event=self._say_for(i + 1), gcs_port=gcs_port)
+            ep.local = (ep.local[0], base_port + local_port_offset(n) + i)  # bound in open()
             v.on_event = ep.vehicle_event  # vehicle events: the log and a STATUSTEXT to the client
             self.vehicles.append(v)
             self.endpoints.append(ep)

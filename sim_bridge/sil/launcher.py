@@ -29,7 +29,6 @@ import tomli_w
 from companion.control.registry import make_controller
 from companion.control.types import controller_setup
 from companion.errors import UserError
-from companion.link.px4 import VEHICLE_PORT_OFFSET
 from companion.operator.client import SwarmControl
 from companion.scenario import Scenario
 from sim_bridge.report import write_report
@@ -43,6 +42,7 @@ from sim_bridge.sil.scoring import (
     score,
 )
 from sim_bridge.sil.truth import TruthTail, read_truth, stack_rows
+from sim_bridge.simulator import local_port_offset
 
 SIM_READY_TIMEOUT_S = 30.0
 PROGRESS_S = 1.0  # how often the flight's progress is reported
@@ -178,7 +178,7 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
     sc, n = opt.scenario, opt.scenario.swarm.drones
     for i in range(n):
         _check_port_free(socket.SOCK_DGRAM, opt.mavlink_base_port + i, "--mavlink-base-port")
-        _check_port_free(socket.SOCK_DGRAM, opt.mavlink_base_port + VEHICLE_PORT_OFFSET + i, "--mavlink-base-port")
+        _check_port_free(socket.SOCK_DGRAM, opt.mavlink_base_port + local_port_offset(n) + i, "--mavlink-base-port")
         _check_port_free(socket.SOCK_STREAM, opt.zenoh_base_port + i, "--zenoh-base-port")
     (opt.out / "logs").mkdir(parents=True, exist_ok=True)
     (opt.out / "configs").mkdir(parents=True, exist_ok=True)
