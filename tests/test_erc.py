@@ -151,6 +151,14 @@ def test_in_single_file_the_gap_settles_at_d_ref_whatever_the_leader_speed():
     assert alone.velocity[:2] == pytest.approx([1.0, 0.0], abs=1e-6)  # the file's leader migrates
 
 
+def test_a_follower_far_behind_catches_up_gently_and_keeps_lining_up():
+    walls = np.vstack([wall(-1, 3, 1.9), wall(-1, 3, 4.1)])  # 2.2 m: single file, walls out of reach
+    d = ErcController(SETUP).decide(obs((0.0, 3.2, 5.0), (1.0, 0.0, 0.0), [nb(1, (4.0, 3.0, 5.0))], walls))
+    assert d.mode == "tailgating" and d.diagnostics["leader_id"] == 1
+    v_des = np.array([1.0 + ErcParams().form_cap * SETUP.v_ref, -ErcParams().k_tail * 0.2])  # 3 m behind, 0.2 m off
+    assert d.velocity[:2] == pytest.approx(v_des * min(1.0, SETUP.max_speed / np.hypot(*v_des)))
+
+
 def test_past_the_choke_it_reforms_only_once_the_wide_passage_holds():
     ctrl = ErcController(SETUP)
     assert ctrl.decide(passage_1m(t=0.0)).mode == "tailgating"

@@ -8,7 +8,8 @@ form then comes from chapter 4 or the authors' code (duynamrcv/erc), as said.
 - Leader l_i = argmin {p~_ij >= 0}, p~_ij = <p_j - p_i, u_ref> -> `references.leader_index`.
 - Tailgating [lost: only "follow the leader at d_ref > 2r with gain k_t" survives; the authors'
   code: k_t (p_l - p_i - d_ref v_l/|v_l| + v_l)] -> `_tailgating`:
-  v_t = k_t (p_l - d_ref u_ref - p_i) + (<v_l, u_ref> - v_ref) u_ref; the leader of the file: v_t = 0.
+  v_t = k_t (p_l - d_ref u_ref - p_i) + (<v_l, u_ref> - v_ref) u_ref (catch-up bounded, below);
+  the leader of the file: v_t = 0.
 - Repulsion, eqs. 3.11-3.12: v_c = k_i sum_j v_ij, v_o = k_o sum_{o in M_i} v_io, M_i the nearest
   point of each obstacle [the profiles are lost; the authors': c (1/d - 1/r_a)/d^2 along p_ij/|p_ij|
   within r_a] -> `behaviours.Surroundings.avoidance`.
@@ -46,6 +47,10 @@ Where we deviate, and why: the same behaviours must fly a lagging autopilot at 1
   relative to the migration, so the gap settles at d_ref whatever the leader's speed (the
   authors' sum settles at d_ref - v_ref/k_t, zero with their numbers) and lateral jitter does
   not travel down the file. d_ref = 5r, clear of the drone alert radius.
+- In single file the catch-up is bounded like the formation pull: along the track v_t adds
+  at most form_cap * v_ref to the leader's speed (braking is not bounded). A follower metres
+  behind otherwise asks for v_max along the track, the speed cut leaves its lining up a sliver,
+  and it meets the choke's corner off the file's line (passage 2, seed 4, SIL latency: contact).
 - The leader is strictly ahead (p~ > 0): two drones abreast would take each other.
 - The formation pull is bounded by form_cap * v_ref (0.5): a drone out of the passage first
   slows to wait for the others instead of flying back into the file; k_f 0.4 per neighbour
@@ -119,14 +124,19 @@ class ErcController:
         return clip_norm(prm.k_form * n_slot * (ref - see.p_lead), prm.form_cap * s.v_ref)
 
     def _tailgating(self, see: Surroundings) -> tuple[np.ndarray, int]:
-        """v_t behind the nearest drone ahead, and its id; (0, -1) for the drone that leads the file."""
+        """v_t behind the nearest drone ahead, and its id; (0, -1) for the drone that leads the file.
+
+        Lining up on the leader's track keeps the full gain; closing the gap adds at most
+        form_cap * v_ref to the leader's speed; opening it (braking) is not bounded.
+        """
         s, u = self.setup, self.u_ref
         k = leader_index(see.p, see.nbr, u)
         if k is None:
             return np.zeros(2), -1
-        along = float(np.clip(see.nbr_vel[k] @ u, -s.max_speed, s.max_speed))
-        gap = tailgating_reference(see.nbr_lead[k], u, self.d_ref) - see.p_lead
-        return self.params.k_tail * gap + (along - s.v_ref) * u, int(see.nbr_ids[k])
+        speed = float(np.clip(see.nbr_vel[k] @ u, -s.max_speed, s.max_speed))
+        pull = self.params.k_tail * (tailgating_reference(see.nbr_lead[k], u, self.d_ref) - see.p_lead)
+        catch_up = min(float(pull @ u), self.params.form_cap * s.v_ref)  # braking is not bounded
+        return pull - (pull @ u) * u + (catch_up + speed - s.v_ref) * u, int(see.nbr_ids[k])
 
     # -- the tick ----------------------------------------------------------------------------
     def decide(self, obs: Observation) -> Decision:
