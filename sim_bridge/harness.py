@@ -42,14 +42,20 @@ from companion.control.registry import make_controller
 from companion.control.types import ControllerSetup, Decision, NeighbourState, Observation, controller_setup
 from companion.geometry import polygon_edges
 from companion.scenario import Scenario, load_scenario
-from sim_bridge.sil.scoring import ControllerTrace, mission_window, obstacle_clearance, pair_distances, score
+from sim_bridge.sil.scoring import (
+    STEADY_REFORM_S,
+    STEADY_SETTLE_S,
+    ControllerTrace,
+    mission_window,
+    obstacle_clearance,
+    pair_distances,
+    score,
+)
 from sim_bridge.sil.truth import TruthTrack
 
 PLANT_TAU = 0.3  # s, velocity tracking time constant of the lagged plant
 PLANT_MAX_ACCEL_XY = 3.0  # m/s^2
 PLANT_MAX_ACCEL_Z = 4.0
-OPEN_FIELD_SETTLE_S = 10.0  # form-up time from the random start skipped by open_field_formation_error
-OPEN_FIELD_REFORM_S = 4.0  # re-forming time skipped after the swarm leaves single file (the close-up estimate below)
 STALL_WINDOW_S = 20.0  # simulated s; None in fly() turns the stall detector off
 STALL_MARGIN_M = 0.5  # progress the rearmost drone must make within the window (v_ref 1 m/s covers 20 m)
 
@@ -133,10 +139,8 @@ class Flight:
         a, b, reached = mission_window(self.track, self.scenario)
         return float(self.track.t[b] - self.track.t[a]) if reached else math.inf
 
-    def open_field_mask(
-        self, settle_s: float = OPEN_FIELD_SETTLE_S, reform_s: float = OPEN_FIELD_REFORM_S
-    ) -> np.ndarray:
-        """(K,) ticks in the open after form-up, before the goal.
+    def open_field_mask(self, settle_s: float = STEADY_SETTLE_S, reform_s: float = STEADY_REFORM_S) -> np.ndarray:
+        """(K,) ticks in the open after form-up, before the goal: the scoring's steady samples, in no passage.
 
         Open: every drone in formation mode with kappa == 1 and none with a width
         estimate (nothing on both sides ahead; a controller that never reports "width"
@@ -166,9 +170,7 @@ class Flight:
             [np.linalg.norm(p[:, :2] - swarm_references(p, offsets, u_ref), axis=1) for p in self.positions]
         )
 
-    def open_field_formation_error(
-        self, settle_s: float = OPEN_FIELD_SETTLE_S, reform_s: float = OPEN_FIELD_REFORM_S
-    ) -> float:
+    def open_field_formation_error(self, settle_s: float = STEADY_SETTLE_S, reform_s: float = STEADY_REFORM_S) -> float:
         """Mean of |p_i - p*_i| over all drones and `open_field_mask` ticks; NaN when there are none."""
         mask = self.open_field_mask(settle_s, reform_s)
         return float(self.formation_errors()[mask].mean()) if mask.any() else math.nan
