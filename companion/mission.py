@@ -39,7 +39,9 @@ class MissionSpec(Strict):
 
 class FormationSpec(Strict):
     shape: Literal["pentagon", "v", "line", "custom"] = "pentagon"
-    spacing: float = Field(default=1.2, gt=0.0, le=50.0, description="circumradius or neighbour spacing, m")
+    spacing: float = Field(
+        default=1.2, gt=0.0, le=50.0, description="circumradius (pentagon, grown past 5 slots) or neighbour spacing, m"
+    )
     offsets: list[Vec2] | None = Field(default=None, description="custom shape: [forward, left] per slot, m")
 
     @model_validator(mode="after")

@@ -86,3 +86,13 @@ def test_swarm_references_give_zero_error_on_the_shape():
     refs = swarm_references(line, OFFSETS, U, 0.0, ["tailgating"] * 5, d_ref=1.0)
     assert np.isnan(refs[0]).all()
     assert np.linalg.norm(refs[1:] - line[1:], axis=1).max() < 1e-12
+
+
+def test_a_ring_of_many_drones_keeps_the_pentagons_slot_distance():
+    spec = FormationSpec(shape="pentagon", spacing=1.2)
+    assert np.allclose(np.linalg.norm(formation_offsets(spec, 5), axis=1), 1.2)  # the thesis' pentagon as it was
+    pentagon_gap = 2.0 * 1.2 * np.sin(np.pi / 5.0)
+    for n in (7, 10, 20, 64):
+        slots = formation_offsets(spec, n)
+        gaps = np.linalg.norm(slots[:, None] - slots[None], axis=-1)[~np.eye(n, dtype=bool)]
+        assert gaps.min() == pytest.approx(pentagon_gap), n

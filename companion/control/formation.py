@@ -27,9 +27,12 @@ def formation_offsets(spec: FormationSpec, n: int) -> np.ndarray:
             raise ValueError(f"formation.offsets has {len(spec.offsets)} slots for {n} drones")
         raw = np.array(spec.offsets, dtype=float)
     elif spec.shape == "pentagon":
-        # a regular n-gon of circumradius `spacing`, slot 0 at the front (the thesis' polygon)
+        # a regular n-gon of circumradius `spacing`, slot 0 at the front (the thesis' polygon); beyond five
+        # slots the ring grows so neighbouring slots stay as far apart as the pentagon's (at 20 drones a
+        # 1.2 m ring put them 0.38 m apart, inside two bodies, and the swarm-size sweep could not fly)
+        radius = spec.spacing * (math.sin(math.pi / 5.0) / math.sin(math.pi / n) if n > 5 else 1.0)
         ang = 2.0 * math.pi * k / n
-        raw = spec.spacing * np.column_stack([np.cos(ang), np.sin(ang)]) if n > 1 else np.zeros((1, 2))
+        raw = radius * np.column_stack([np.cos(ang), np.sin(ang)]) if n > 1 else np.zeros((1, 2))
     elif spec.shape == "v":
         row = np.ceil(k / 2.0)
         side = np.where(k % 2 == 1, 1.0, -1.0)
