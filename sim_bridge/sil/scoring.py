@@ -165,21 +165,20 @@ def formation_error_series(
     return out
 
 
-def steady(track: TruthTrack, traces: list[ControllerTrace | None], k: int, a: int) -> bool:
-    """Whether sample k of a mission starting at sample a is steady formation flight (module docstring)."""
-    t = float(track.t[k])
-    if t - float(track.t[a]) < STEADY_SETTLE_S:
-        return False
+def steady(track: TruthTrack, traces: list[ControllerTrace | None], ks: list[int], a: int) -> np.ndarray:
+    """(len(ks),) whether each sample k of a mission starting at sample a is steady formation flight
+    (module docstring)."""
+    t = track.t[np.asarray(ks, dtype=int)]
+    calm = t - track.t[a] >= STEADY_SETTLE_S
     for tr in traces:
         if tr is None:
-            return False
-        said = tr.at(t)
-        if said is None or said[1] or abs(said[0] - 1.0) > 1e-9:
-            return False
-        recent = (tr.t > t - STEADY_REFORM_S) & (tr.t <= t)
-        if tr.tailgating[recent].any():
-            return False
-    return True
+            return np.zeros(len(ks), dtype=bool)
+        k = np.searchsorted(tr.t, t, side="right") - 1
+        said = k >= 0
+        k = np.maximum(k, 0)
+        last_file = np.maximum.accumulate(np.where(tr.tailgating, tr.t, -np.inf))[k]  # last single-file tick so far
+        calm &= said & ~tr.tailgating[k] & (np.abs(tr.kappa[k] - 1.0) <= 1e-9) & (t - last_file >= STEADY_REFORM_S)
+    return calm
 
 
 def order_series(track: TruthTrack, a: int, b: int) -> np.ndarray:
@@ -241,7 +240,7 @@ def score(
         series = formation_error_series(track, scenario, traces, a, b, d_ref)
         if series:
             metrics["mean_formation_error_m"] = float(np.concatenate([e for _, e in series]).mean())
-        calm = [e for k, e in series if steady(track, traces, k, a)]
+        calm = [e for (_, e), ok in zip(series, steady(track, traces, [k for k, _ in series], a), strict=True) if ok]
         if calm:
             metrics["steady_formation_error_m"] = float(np.concatenate(calm).mean())
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in metrics.items()}
