@@ -8,12 +8,12 @@ companion meets both ArduPilot habits before it flies to the goal line and holds
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
 import pytest
 
+from companion.daemon.flight_log import read_flight_log
 from companion.scenario import SCENARIO_DIR, load_scenario
 from sim_bridge.sil.launcher import SilOptions, companion_config
 from tests.procs import start_companion, stop
@@ -22,10 +22,6 @@ from tests.sim_helpers import start_sim, stop_sim
 BASE_PORT = 34580
 ZENOH_PORT = 34447
 GOAL_PAST_START_M = 4.0
-
-
-def records(path: Path) -> list[dict]:
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
 
 
 @pytest.mark.timeout(60)
@@ -53,7 +49,7 @@ def test_companion_flies_ardupilot_guided_to_the_goal_and_loiters(tmp_path: Path
         )  # fmt: skip
         end = time.monotonic() + 45.0
         while time.monotonic() < end and not any(
-            r.get("phase") == "done" for r in records(log) if r["kind"] == "phase"
+            r.get("phase") == "done" for r in read_flight_log(log) if r["kind"] == "phase"
         ):
             assert companion.poll() is None, companion.stderr.read() if companion.stderr else ""
             time.sleep(0.5)
@@ -62,7 +58,7 @@ def test_companion_flies_ardupilot_guided_to_the_goal_and_loiters(tmp_path: Path
         stop(companion)
         if sim is not None:
             stop_sim(sim)
-    recs = records(log)
+    recs = read_flight_log(log)
     phases = [r["phase"] for r in recs if r["kind"] == "phase"]
     assert phases == ["wait_healthy", "arming", "taking_off", "priming", "entering_offboard", "mission", "at_goal",
                       "done"], phases  # fmt: skip

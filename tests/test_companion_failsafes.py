@@ -12,7 +12,6 @@ a pair), all flying at once so the whole table costs one flight:
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import socket
@@ -21,6 +20,7 @@ from pathlib import Path
 
 import pytest
 
+from companion.daemon.flight_log import read_flight_log
 from companion.link import px4
 from companion.scenario import SCENARIO_DIR, load_scenario
 from sim_bridge.sil.launcher import SilOptions, companion_config
@@ -31,10 +31,6 @@ BASE, ZENOH = 36540, 36447
 SCENARIO = SCENARIO_DIR / "open-field.toml"
 CASES = ["geofence", "battery", "controller", "pair-a", "pair-b", "pilot"]
 SILENCE_S = 5.0  # the link case's autopilot stays silent this long (heartbeat timeout: 3 s)
-
-
-def records(path: Path) -> list[dict]:
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
 
 
 def phases(recs: list[dict]) -> list[str]:
@@ -106,21 +102,21 @@ def test_companion_failsafes(tmp_path: Path) -> None:
         pilot_at = killed = silenced = None
         while time.monotonic() - started < 110:
             time.sleep(0.5)
-            if silenced is None and "mission" in phases(records(logs["link"])):
+            if silenced is None and "mission" in phases(read_flight_log(logs["link"])):
                 os.kill(link_sim.pid, signal.SIGSTOP)  # the autopilot hangs: no heartbeat, nothing
                 time.sleep(SILENCE_S)
                 os.kill(link_sim.pid, signal.SIGCONT)
                 silenced = time.time()
-            if pilot_at is None and "mission" in phases(records(logs["pilot"])):
+            if pilot_at is None and "mission" in phases(read_flight_log(logs["pilot"])):
                 time.sleep(2.0)
                 _set_mode(CASES.index("pilot"), "hold")
                 pilot_at = time.time()
-            if killed is None and all("mission" in phases(records(logs[c])) for c in ("pair-a", "pair-b")):
+            if killed is None and all("mission" in phases(read_flight_log(logs[c])) for c in ("pair-a", "pair-b")):
                 time.sleep(2.0)
                 stop(companions[CASES.index("pair-b")])  # the neighbour goes away (it leaves its vehicle in hold)
                 killed = time.monotonic()
-            ended = {c: phases(records(logs[c]))[-1:] for c in CASES}
-            link_done = "wait_start" in phases(records(logs["link"]))
+            ended = {c: phases(read_flight_log(logs[c]))[-1:] for c in CASES}
+            link_done = "wait_start" in phases(read_flight_log(logs["link"]))
             if link_done and all(
                 ended[c] in (["failsafe"], ["overridden"]) for c in CASES if c not in ("link", "pair-b")
             ):
@@ -132,21 +128,21 @@ def test_companion_failsafes(tmp_path: Path) -> None:
 
     def why(case: str) -> str:
         return " ".join(
-            r.get("why", "") for r in records(logs[case]) if r["kind"] == "phase" and r["phase"] == "failsafe"
+            r.get("why", "") for r in read_flight_log(logs[case]) if r["kind"] == "phase" and r["phase"] == "failsafe"
         )
 
     assert "geofence left" in why("geofence") and why("geofence").endswith(": hold")
     assert "battery" in why("battery") and why("battery").endswith(": land")
-    ticks = [r for r in records(logs["controller"]) if r["kind"] == "tick"]
+    ticks = [r for r in read_flight_log(logs["controller"]) if r["kind"] == "tick"]
     assert any(
         r.get("failsafe") == "controller failed or overran: braking" and r["cmd"] == [0.0, 0.0, 0.0] for r in ticks
     )
     assert "controller failing" in why("controller") and why("controller").endswith(": hold")
     assert "every neighbour lost" in why("pair-a")
-    left = [r for r in records(logs["pair-b"]) if r["kind"] == "command" and r["what"] == "hold on shutdown"]
+    left = [r for r in read_flight_log(logs["pair-b"]) if r["kind"] == "command" and r["what"] == "hold on shutdown"]
     assert left and left[0]["result"] == "MAV_RESULT_ACCEPTED", "SIGTERM in flight leaves the vehicle in hold"
 
-    pilot = records(logs["pilot"])
+    pilot = read_flight_log(logs["pilot"])
     over = [r for r in pilot if r["kind"] == "phase" and r["phase"] == "overridden"]
     assert over and over[0]["t"] - pilot_at < 1.5, "hands off within a tick of seeing the pilot's mode"
     after = [r for r in pilot if r["kind"] == "tick" and r["t"] > over[0]["t"]]
@@ -160,9 +156,9 @@ def test_companion_failsafes(tmp_path: Path) -> None:
     assert seen.get("HEARTBEAT", 0) > 10 and seen.get("GLOBAL_POSITION_INT", 0) > 100  # both directions, readable
     assert seen.get("SET_POSITION_TARGET_LOCAL_NED", 0) > 20 and seen.get("COMMAND_ACK", 0) >= 3
 
-    link = records(logs["link"])
+    link = read_flight_log(logs["link"])
     assert phases(link)[-2:] == ["link_lost", "wait_start"]
     lost_at = next(r["t"] for r in link if r["kind"] == "phase" and r["phase"] == "link_lost")
     assert all(r["cmd"] is None for r in link if r["kind"] == "tick" and r["t"] > lost_at)
     for case in logs:
-        assert records(logs[case])[-1]["kind"] == "shutdown", f"{case}: the log must end complete"
+        assert read_flight_log(logs[case])[-1]["kind"] == "shutdown", f"{case}: the log must end complete"

@@ -2,22 +2,18 @@
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
 import pytest
 
+from companion.daemon.flight_log import read_flight_log
 from companion.scenario import SCENARIO_DIR, load_scenario
 from sim_bridge.sil.launcher import SilOptions, companion_config
 from tests.procs import start_companion, start_sim, stop
 
 BASE_PORT = 22540
 ZENOH_PORT = 22447
-
-
-def flight_log(path: Path) -> list[dict]:
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
 @pytest.mark.timeout(90)
@@ -39,7 +35,9 @@ def test_two_companions_share_state_over_zenoh(tmp_path: Path) -> None:
             time.sleep(0.5)
             for i, log in enumerate(logs):
                 if log.exists():
-                    heard[i] = any(rec.get("neighbours") == [1 - i] for rec in flight_log(log) if rec["kind"] == "tick")
+                    heard[i] = any(
+                        rec.get("neighbours") == [1 - i] for rec in read_flight_log(log) if rec["kind"] == "tick"
+                    )
         assert heard == [True, True], "each companion must list the other as its neighbour"
         for c in companions:
             assert c.poll() is None, c.stderr.read() if c.stderr else ""
@@ -47,7 +45,7 @@ def test_two_companions_share_state_over_zenoh(tmp_path: Path) -> None:
         stop(*companions)
         stop(sim)
     for log in logs:
-        records = flight_log(log)
+        records = read_flight_log(log)
         assert records[-1]["kind"] == "shutdown", "the companion must flush its log and close on SIGTERM"
         assert records[-1]["bus"].get("accepted", 0) > 0
         phases = {rec["phase"] for rec in records if rec["kind"] == "phase"}

@@ -10,7 +10,6 @@ flight log says the daemon sent.
 from __future__ import annotations
 
 import csv
-import json
 import re
 import socket
 import time
@@ -18,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from companion.daemon.flight_log import read_flight_log
 from companion.errors import UserError
 from companion.link import px4
 from companion.link.mavsdk_link import MavsdkLink, mavsdk_url
@@ -30,10 +30,6 @@ BASE_GOAL, ZENOH_GOAL = 35540, 35447
 BASE_PILOT, ZENOH_PILOT = 35560, 35448
 SCENARIO = SCENARIO_DIR / "open-field.toml"
 TICK_S = 0.1  # the companion's controller.rate_hz is 10
-
-
-def records(path: Path) -> list[dict]:
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
 
 
 def truth(path: Path) -> list[dict]:
@@ -83,12 +79,12 @@ def streamed(recs: list[dict]) -> list[dict]:
 def test_mavsdk_companion_flies_to_the_goal_line_and_holds(tmp_path: Path) -> None:
     sim, companion, log = fly(tmp_path, BASE_GOAL, ZENOH_GOAL)
     try:
-        wait_for("phase done", 70.0, lambda: "done" in phases(records(log)), companion)
+        wait_for("phase done", 70.0, lambda: "done" in phases(read_flight_log(log)), companion)
         time.sleep(1.0)  # a second in hold, and the truth log flushed
     finally:
         stop(companion)
         stop_sim(sim)
-    recs = records(log)
+    recs = read_flight_log(log)
     seen = phases(recs)
     for p in ("wait_healthy", "arming", "taking_off", "priming", "entering_offboard", "mission", "at_goal", "done"):
         assert p in seen, f"phase {p} missing: {seen}"
@@ -109,7 +105,10 @@ def test_pilot_hold_mid_mission_stops_the_mavsdk_stream_within_one_tick(tmp_path
     )
     try:
         wait_for(
-            "3 s of mission", 45.0, lambda: sum(r.get("phase") == "mission" for r in records(log)) >= 30, companion
+            "3 s of mission",
+            45.0,
+            lambda: sum(r.get("phase") == "mission" for r in read_flight_log(log)) >= 30,
+            companion,
         )
         ack = None
         for _ in range(3):  # as a ground station: resend until the COMMAND_ACK comes back
@@ -119,13 +118,13 @@ def test_pilot_hold_mid_mission_stops_the_mavsdk_stream_within_one_tick(tmp_path
                 break
         assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED, f"pilot's hold not accepted: {ack}"
         switched = time.time()
-        wait_for("phase overridden", 2.0, lambda: "overridden" in phases(records(log)), companion)
+        wait_for("phase overridden", 2.0, lambda: "overridden" in phases(read_flight_log(log)), companion)
         time.sleep(3.5)  # the vehicle must stay in hold, with no setpoints from anywhere
     finally:
         pilot.close()
         stop(companion)
         stop_sim(sim)
-    recs = records(log)
+    recs = read_flight_log(log)
     rows = truth(tmp_path / "truth.csv")
     hold_at = next(r["t"] for r in rows if r["t"] >= switched - 0.1 and r["mode"] == "hold")
     after = [r for r in rows if r["t"] >= hold_at]

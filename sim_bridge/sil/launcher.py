@@ -28,6 +28,7 @@ import tomli_w
 
 from companion.control.registry import make_controller
 from companion.control.types import controller_setup
+from companion.daemon.flight_log import read_flight_log
 from companion.errors import UserError
 from companion.operator.client import SwarmControl
 from companion.scenario import Scenario
@@ -258,10 +259,7 @@ def mission_window(logs: Path, n: int, every: bool = True) -> tuple[float, float
 
 
 def _ticks(logs: Path, i: int) -> list[dict]:
-    path = logs / f"drone-{i}-flight.jsonl"
-    if not path.exists():
-        return []
-    return [r for r in map(json.loads, path.read_text(encoding="utf-8").splitlines()) if r.get("kind") == "tick"]
+    return [r for r in read_flight_log(logs / f"drone-{i}-flight.jsonl") if r.get("kind") == "tick"]
 
 
 def realtime_summary(logs: Path, n: int) -> dict:

@@ -21,7 +21,6 @@ Definitions, all in the shared ENU frame over the horizontal plane:
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.control.references import swarm_references
+from companion.daemon.flight_log import read_flight_log
 from companion.geometry import distance_to_edges, inside_any, polygon_edges
 from companion.scenario import Scenario
 from sim_bridge.sil.truth import TruthTrack
@@ -59,20 +59,13 @@ class ControllerTrace:
 def read_controller_trace(path: Path) -> ControllerTrace | None:
     ts, ks, tg, sv = [], [], [], []
     d_ref = None
-    if not path.exists():
-        return None
-    with path.open(encoding="utf-8") as f:
-        for line in f:
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError:
-                continue  # a line cut by a kill
-            if rec.get("kind") == "tick" and rec.get("phase") == "mission":
-                ts.append(rec["t"])
-                ks.append(rec.get("kappa") or 0.0)
-                tg.append(rec.get("ctl_mode") == "tailgating")
-                sv.append(rec.get("solve_ms") or 0.0)
-                d_ref = (rec.get("diag") or {}).get("d_ref", d_ref)
+    for rec in read_flight_log(path):
+        if rec.get("kind") == "tick" and rec.get("phase") == "mission":
+            ts.append(rec["t"])
+            ks.append(rec.get("kappa") or 0.0)
+            tg.append(rec.get("ctl_mode") == "tailgating")
+            sv.append(rec.get("solve_ms") or 0.0)
+            d_ref = (rec.get("diag") or {}).get("d_ref", d_ref)
     if not ts:
         return None
     return ControllerTrace(np.array(ts), np.array(ks), np.array(tg), d_ref, np.array(sv))
