@@ -43,6 +43,9 @@ class FormationSpec(Strict):
         default=1.2, gt=0.0, le=50.0, description="circumradius (pentagon, grown past 5 slots) or neighbour spacing, m"
     )
     offsets: list[Vec2] | None = Field(default=None, description="custom shape: [forward, left] per slot, m")
+    slots: list[int] | None = Field(
+        default=None, description="the slot each drone flies (drone i in slot slots[i]); default drone i in slot i"
+    )
 
     @model_validator(mode="after")
     def _custom_needs_offsets(self) -> FormationSpec:
@@ -51,6 +54,13 @@ class FormationSpec(Strict):
         if self.shape != "custom" and self.offsets is not None:
             raise ValueError("offsets are only used with shape = 'custom'")
         return self
+
+    @field_validator("slots")
+    @classmethod
+    def _permutation(cls, v: list[int] | None) -> list[int] | None:
+        if v is not None and sorted(v) != list(range(len(v))):
+            raise ValueError(f"must list each slot 0..{len(v) - 1} once, got {v}")
+        return v
 
 
 class VehicleSpec(Strict):

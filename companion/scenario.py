@@ -13,7 +13,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, field_validator, model_validator
 
-from companion.control.formation import formation_offsets
+from companion.control.formation import formation_offsets, nearest_slots
 from companion.mission import FormationSpec, MissionSpec, Vec2, VehicleSpec
 from companion.settings import Strict, load_toml_model, parse_model
 
@@ -36,6 +36,10 @@ class SwarmSpec(Strict):
     start_spread: float = Field(default=1.5, ge=0.0, le=1000.0)
     seed: int = 1
     start_positions: list[Vec2] | None = Field(default=None, description="explicit starts, one per drone")
+    slot_assignment: Literal["nearest", "by_id"] = Field(
+        default="nearest",
+        description="nearest: the slots closest to the starts (least total squared way); by_id: drone i in slot i",
+    )
 
 
 class WindSpec(Strict):
@@ -79,10 +83,12 @@ class Scenario(Strict):
             raise ValueError(
                 f"swarm.start_positions has {len(self.swarm.start_positions)} entries for swarm.drones = {n}"
             )
+        if self.formation.slots is not None and len(self.formation.slots) != n:
+            raise ValueError(f"formation.slots has {len(self.formation.slots)} entries for swarm.drones = {n}")
         return self
 
     def with_drones(self, n: int) -> Scenario:
-        """The same scenario flown by n drones (custom shapes and explicit starts must match)."""
+        """The same scenario flown by n drones (custom shapes, explicit slots and starts must match)."""
         data = self.model_dump()
         data["swarm"]["drones"] = n
         return parse_model(Scenario, data, f"{self.name} with {n} drones")
@@ -90,8 +96,16 @@ class Scenario(Strict):
     def polygons(self) -> list[np.ndarray]:
         return [np.array(o.polygon, dtype=float) for o in self.obstacles]
 
+    def planned_formation(self) -> FormationSpec:
+        """The formation as flown: its slots given, or assigned from the starts (swarm.slot_assignment)."""
+        if self.formation.slots is not None or self.swarm.slot_assignment == "by_id":
+            return self.formation
+        slots = nearest_slots(self.start_positions(), self.formation, np.asarray(self.mission.u_ref))
+        return self.formation.model_copy(update={"slots": slots})
+
     def offsets(self) -> np.ndarray:
-        return formation_offsets(self.formation, self.swarm.drones)
+        """(n, 2) [forward, left] offsets of each drone's slot, row i drone i's."""
+        return formation_offsets(self.planned_formation(), self.swarm.drones)
 
     def start_positions(self) -> np.ndarray:
         """(n, 2) ENU start points: explicit, or seeded random within start_spread, kept apart."""

@@ -67,7 +67,9 @@ def with_seed(scenario: Scenario, seed: int) -> Scenario:
 
 def setups_for(scenario: Scenario, dt: float = 0.1) -> list[ControllerSetup]:
     n = scenario.swarm.drones
-    return [controller_setup(i, n, scenario.mission, scenario.formation, scenario.vehicle, dt) for i in range(n)]
+    return [
+        controller_setup(i, n, scenario.mission, scenario.planned_formation(), scenario.vehicle, dt) for i in range(n)
+    ]
 
 
 def cast_rays(

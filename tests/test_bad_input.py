@@ -49,6 +49,16 @@ SCENARIO_MISTAKES = [
         ["obstacles.0.polygon", "at least 3"],
     ),
     ("custom without offsets", lambda s: s.replace('shape = "pentagon"', 'shape = "custom"'), ["offsets"]),
+    (
+        "slots for 3 of 5 drones",
+        lambda s: s.replace('shape = "pentagon"', 'shape = "pentagon"\nslots = [0, 1, 2]'),
+        ["formation.slots has 3 entries for swarm.drones = 5"],
+    ),
+    (
+        "unknown slot assignment",
+        lambda s: s.replace("[swarm]", '[swarm]\nslot_assignment = "random"'),
+        ["swarm.slot_assignment", "'nearest' or 'by_id'"],
+    ),
     ("not TOML", lambda s: s.replace("[mission]", "[mission"), ["not valid TOML"]),
 ]
 

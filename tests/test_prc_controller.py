@@ -73,6 +73,18 @@ def test_two_walls_ahead_give_the_width_and_single_file_behind_the_leader():
     assert bounded(d)
 
 
+@pytest.mark.parametrize("leader_mode", ["tailgating", "formation"])
+def test_in_the_open_a_drone_leaves_the_file_only_after_the_one_it_follows(leader_mode):
+    walls = np.vstack([wall(-1, 3, 2.5), wall(-1, 3, 3.5)])
+    c = fresh()
+    assert c.decide(obs(points=walls, neighbours=[nb(1, (1.0, 3.0, 5.0))])).mode == "tailgating"
+    for k in range(1, 31):  # 3 s in the open (pushed back out of the passage's mouth), the leader 1 m ahead
+        t = 0.1 * k
+        leader = replace(nb(1, (1.0 + t, 3.0, 5.0), t=t), mode=leader_mode)
+        d = c.decide(obs(position=(t, 3.0, 5.0), neighbours=[leader], t=t))
+    assert d.mode == leader_mode
+
+
 def test_one_facing_wall_in_the_way_means_single_file_and_braking():
     face = np.column_stack([np.full(41, 1.0), np.linspace(3.5, 6.5, 41)])  # x = 1, from y 3.5 up; drone at y 4.5
     c = fresh()

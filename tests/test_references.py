@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from companion.control.formation import formation_offsets, offsets_enu
+from companion.control.formation import formation_offsets, nearest_slots, offsets_enu
 from companion.control.references import (
     desired_position,
     formation_reference,
@@ -14,6 +14,7 @@ from companion.control.references import (
     tailgating_reference,
 )
 from companion.mission import FormationSpec
+from tests.controller_rig import scenario
 
 U = np.array([1.0, 0.0])
 OFFSETS = formation_offsets(FormationSpec(shape="pentagon", spacing=1.2), 5)
@@ -96,3 +97,24 @@ def test_a_ring_of_many_drones_keeps_the_pentagons_slot_distance():
         slots = formation_offsets(spec, n)
         gaps = np.linalg.norm(slots[:, None] - slots[None], axis=-1)[~np.eye(n, dtype=bool)]
         assert gaps.min() == pytest.approx(pentagon_gap), n
+
+
+def test_each_drone_gets_the_slot_nearest_its_start_and_flies_it():
+    spec = FormationSpec(shape="pentagon", spacing=1.2)
+    north = np.array([0.0, 1.0])
+    placed = [3, 0, 4, 1, 2]  # drone i stands at slot placed[i] (travel north), 10 m from the origin, a bit off
+    starts = offsets_enu(formation_offsets(spec, 5), north)[placed] + [10.0, -4.0] + 0.2 * np.sin(np.arange(5))[:, None]
+    assert nearest_slots(starts, spec, north) == placed
+    flown = formation_offsets(spec.model_copy(update={"slots": placed}), 5)
+    assert np.array_equal(flown, formation_offsets(spec, 5)[placed])  # row i: drone i's slot
+
+
+def test_from_random_starts_nearest_slots_shorten_the_way_to_the_formation():
+    sc = scenario("open-field")
+    way = {}
+    for rule in ("by_id", "nearest"):
+        planned = sc.model_copy(update={"swarm": sc.swarm.model_copy(update={"slot_assignment": rule})})
+        starts = planned.start_positions()
+        slots = offsets_enu(planned.offsets(), sc.mission.u_ref) + starts.mean(axis=0)
+        way[rule] = np.linalg.norm(starts - slots, axis=1).sum()
+    assert way["nearest"] < 0.7 * way["by_id"], way

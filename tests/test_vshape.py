@@ -83,11 +83,12 @@ def test_bounded_from_rest():
 
 def test_garbage_inputs_give_a_bounded_command():
     pts = np.array([[np.nan, 1.0], [np.inf, 2.0], [0.5, -np.inf], [0.3, 3.0]])
+    a, b, c = (i for i in range(5) if i not in (LEADER, FOLLOWER.drone_id))
     nbrs = [
         nb(LEADER, (np.nan, 0.0, 5.0)),
-        nb(2, (0.5, 3.0, 5.0), velocity=(np.inf, 0.0, 0.0)),
-        nb(3, (1e300, -1e300, 5.0)),
-        nb(4, (0.1, 3.0, 5.0)),
+        nb(a, (0.5, 3.0, 5.0), velocity=(np.inf, 0.0, 0.0)),
+        nb(b, (1e300, -1e300, 5.0)),
+        nb(c, (0.1, 3.0, 5.0)),
         nb(7, (0.2, 3.2, 5.0)),  # no slot
         nb(FOLLOWER.drone_id, (0.0, 3.0, 5.0)),  # our own echo
     ]

@@ -61,7 +61,7 @@ def record(ticks: int, seed: int, solver: str) -> tuple[list[float], list[float]
     """Fly the scripted pass; decide() times, NLP times, (pvec, guess) of every solve, statuses."""
     sc = load_scenario(SCENARIO)
     n, dt = sc.swarm.drones, 0.1
-    setups = [controller_setup(i, n, sc.mission, sc.formation, sc.vehicle, dt) for i in range(n)]
+    setups = [controller_setup(i, n, sc.mission, sc.planned_formation(), sc.vehicle, dt) for i in range(n)]
     ctrls = [PrcController(s, PrcParams(solver=solver)) for s in setups]
     captured: list[tuple] = []
     for c in ctrls:  # capture what each solve was asked, to replay it through other solvers
@@ -218,7 +218,7 @@ def main(argv: list[str]) -> int:
 
 def _sections():
     sc = load_scenario(SCENARIO)
-    return sc.mission, sc.formation, sc.vehicle
+    return sc.mission, sc.planned_formation(), sc.vehicle
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 from companion.mission import FormationSpec
 
@@ -17,9 +18,11 @@ _V_HALF_ANGLE = math.atan2(0.5, 1.0)
 
 
 def formation_offsets(spec: FormationSpec, n: int) -> np.ndarray:
-    """(n, 2) slot offsets [forward, left] for n drones, centred."""
+    """(n, 2) offsets [forward, left] of n drones' slots, centred; row i is drone i's (spec.slots)."""
     if n < 1:
         raise ValueError("a formation needs at least one drone")
+    if spec.slots is not None and len(spec.slots) != n:
+        raise ValueError(f"formation.slots has {len(spec.slots)} entries for {n} drones")
     k = np.arange(n)
     if spec.shape == "custom":
         assert spec.offsets is not None
@@ -41,7 +44,19 @@ def formation_offsets(spec: FormationSpec, n: int) -> np.ndarray:
         )
     else:  # line abreast is useless in a passage; "line" is single file along u_ref
         raw = np.column_stack([-k * spec.spacing, np.zeros(n)])
-    return raw - raw.mean(axis=0)
+    raw = raw - raw.mean(axis=0)
+    return raw if spec.slots is None else raw[np.asarray(spec.slots)]
+
+
+def nearest_slots(starts: np.ndarray, spec: FormationSpec, u_ref: np.ndarray) -> list[int]:
+    """The slot of each drone that makes the swarm's total squared way from its starts to the
+    formation (centred on the starts' centroid) shortest: from random starts, drone i flying
+    slot i crosses the swarm; this way each drone takes a slot on its own side."""
+    pts = np.asarray(starts, dtype=float)[:, :2]
+    slots = offsets_enu(formation_offsets(spec.model_copy(update={"slots": None}), len(pts)), u_ref)
+    rel = pts - pts.mean(axis=0)
+    drones, chosen = linear_sum_assignment(((rel[:, None, :] - slots[None]) ** 2).sum(axis=2))
+    return [int(c) for _, c in sorted(zip(drones, chosen, strict=True))]
 
 
 def rotation_to_enu(u_ref: np.ndarray) -> np.ndarray:

@@ -80,8 +80,8 @@ class Decision:
 class ControllerSetup:
     """Everything a controller needs to know about the mission and this drone, fixed for a flight."""
 
-    drone_id: int  # also this drone's formation slot
-    offsets: np.ndarray  # (n, 2) formation slots [forward, left], indexed by drone id
+    drone_id: int
+    offsets: np.ndarray  # (n, 2) formation slots [forward, left], row i drone i's (formation.slots applied)
     u_ref: np.ndarray  # (2,) unit travel direction, ENU
     v_ref: float
     altitude: float

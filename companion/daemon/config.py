@@ -276,7 +276,9 @@ class SwarmSection(Strict):
 
 
 class CompanionConfig(Strict):
-    drone_id: int = Field(ge=0, le=253, description="also this drone's formation slot")
+    drone_id: int = Field(
+        ge=0, le=253, description="also this drone's formation slot, unless formation.slots assigns another"
+    )
     swarm: SwarmSection
     autopilot: AutopilotSection = AutopilotSection()
     origin: OriginSpec
@@ -308,6 +310,11 @@ class CompanionConfig(Strict):
             raise KeyProblem(
                 "formation.offsets",
                 f"{len(self.formation.offsets or [])} slots for swarm.size = {self.swarm.size} (one per drone)",
+            )
+        if self.formation.slots is not None and len(self.formation.slots) != self.swarm.size:
+            raise KeyProblem(
+                "formation.slots",
+                f"{len(self.formation.slots)} entries for swarm.size = {self.swarm.size} (one slot per drone)",
             )
         s, m = self.safety, self.mission
         if not s.min_altitude_m <= m.altitude <= s.max_altitude_m:

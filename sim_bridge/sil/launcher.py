@@ -131,7 +131,7 @@ def companion_config(opt: SilOptions, drone_id: int, *, autostart: bool = False)
         "origin": sc.origin.model_dump(),
         "zenoh": _zenoh_section(opt, drone_id),
         "mission": {**sc.mission.model_dump(), "direction": list(sc.mission.direction)},
-        "formation": sc.formation.model_dump(exclude_none=True),
+        "formation": sc.planned_formation().model_dump(exclude_none=True),
         "vehicle": sc.vehicle.model_dump(),
         "controller": {"name": opt.controller, "rate_hz": 10.0},
         "flight": {"autostart": autostart, "at_goal": "hold"},
@@ -192,7 +192,7 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
 
     # build one controller here first: the PRC's compiled solver is then in the cache when N
     # companions start, instead of N compilers racing on the companion computer's cores
-    make_controller(opt.controller, controller_setup(0, n, sc.mission, sc.formation, sc.vehicle, 0.1))
+    make_controller(opt.controller, controller_setup(0, n, sc.mission, sc.planned_formation(), sc.vehicle, 0.1))
     procs = ProcessGroup()
     outcome = "timeout"
     start_info: dict = {}

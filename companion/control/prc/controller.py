@@ -92,6 +92,7 @@ class PrcParams(ReconfigurationTuning):
     )
     plan_max_age_s: float = Field(default=0.6, ge=0.0, description="the previous plan is reused this long at most")
     reconfigure: bool = Field(default=True, description="False: PFC, the full formation always (kappa 1)")
+    keep_file: bool = Field(default=True, description="stay in single file while the drone followed is in it")
 
 
 class PrcController:
@@ -277,11 +278,15 @@ class PrcController:
 
         est = estimate_width(p, pts, self.u_ref, s.sensing_range, self.width_params)
         width = None if est is None else est.width
+        k_lead = leader_index(p, nbr[:, 0], self.u_ref) if len(ids) else None
         if prm.reconfigure:
             opening = self._blocked(p, pts)
             blocked = opening is not None
+            # a drone in the file stays in it while the one it follows does: the file leaves the
+            # passage front first, and one pushed back into the open at the mouth keeps its place
+            queued = self.reconf.mode == "tailgating" and k_lead is not None and bool(tail[k_lead])
             w_eff = width
-            if blocked:
+            if blocked or (queued and prm.keep_file):
                 w_eff = min(width if width is not None else math.inf, self.reconf.enter_width)
             mode, kappa = self.reconf.update(w_eff, dt)
         else:  # PFC: the width is only reported; self.reconf stays at formation, kappa 1 (the fallback reads it)
@@ -305,7 +310,7 @@ class PrcController:
                     ref = nbr[ok, 1:].mean(axis=0) + c
                     has_ref = 1.0
             else:
-                k = leader_index(p, nbr[:, 0], self.u_ref)
+                k = k_lead
                 if k is not None:
                     leader = int(ids[k])
                     ref = nbr[k, 1:] + tailgating_reference(np.zeros(2), self.u_ref, self.d_ref)
