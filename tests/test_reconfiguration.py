@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
+from companion.control.formation import formation_offsets
+from companion.control.prc import PrcController
 from companion.control.reconfiguration import ReconfigParams, Reconfiguration, kappa_law
+from companion.control.types import controller_setup
+from companion.mission import FormationSpec, MissionSpec, VehicleSpec
 
 R = 0.2
 WF = 2.0 * 1.2 * np.sin(np.deg2rad(72.0))  # the 1.2 m pentagon's lateral extent, 2.28 m
@@ -33,6 +39,18 @@ def test_modes_follow_the_width():
     for _ in range(6):
         mode, kappa = rc.update(None, DT)
     assert mode == "formation" and kappa == 1.0
+
+
+def test_a_large_ring_goes_single_file_where_shrinking_would_crush_it():
+    spec = FormationSpec(shape="pentagon", spacing=1.2)
+    setup = controller_setup(0, 15, MissionSpec(direction=(1.0, 0.0), speed=1.0, altitude=5.0, goal_line=9.0),
+                             spec, VehicleSpec(radius=R), DT)  # fmt: skip
+    ring = PrcController(setup).reconf  # 15 slots 1.41 m apart, 6.7 m wide; PRC keeps drones 0.8 m apart
+    assert kappa_law(4.0, ring.formation_width, R) * 1.41 < 0.8  # the thesis law would shrink it to 0.76 m gaps
+    assert ring.update(4.0, DT) == ("tailgating", 0.0)
+    pentagon = PrcController(replace(setup, drone_id=0, offsets=formation_offsets(spec, 5))).reconf
+    assert pentagon.enter_width == pytest.approx(12.0 * R)  # five drones: the thesis' lambda r, as before
+    assert pentagon.update(2.5, DT)[0] == "formation"
 
 
 def test_width_oscillating_around_the_threshold_does_not_chatter():

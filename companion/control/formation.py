@@ -75,6 +75,13 @@ def formation_width(offsets: np.ndarray) -> float:
     return float(left.max() - left.min())
 
 
+def slot_gap(offsets: np.ndarray) -> float:
+    """The smallest distance between two slots, m (inf for one slot)."""
+    off = np.asarray(offsets, dtype=float)
+    d = np.linalg.norm(off[:, None] - off[None], axis=-1)[~np.eye(len(off), dtype=bool)]
+    return float(d.min()) if len(d) else float("inf")
+
+
 def formation_depth(offsets: np.ndarray) -> float:
     """Extent along u_ref, metres."""
     fwd = offsets[:, 0]

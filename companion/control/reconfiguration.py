@@ -18,6 +18,10 @@ beams), so the raw law would flip modes every tick near lambda*r. What we chose:
   of the law, which is the conservative side, and regrowth is smooth.
 - On leaving tailgating kappa restarts at the law value, not at 0: a formation with
   kappa near 0 pulls every drone onto one point.
+- A controller may set a kappa floor: below it the shrunk shape's nearest slots are closer
+  than the controller keeps drones apart, so the drone goes single file there instead. The
+  thesis' pentagon never reaches it before lambda*r; a ring of 15 at a 4 m wide passage
+  mouth would (kappa 0.53, 0.75 m gaps) and the swarm stalled there, packed against the walls.
 """
 
 from __future__ import annotations
@@ -77,17 +81,22 @@ def kappa_law(width: float | None, formation_width: float, radius: float) -> flo
 class Reconfiguration:
     """Mode and kappa of one drone, filtered over ticks. Owned by one controller instance."""
 
-    def __init__(self, radius: float, formation_width: float, params: ReconfigParams | None = None) -> None:
+    def __init__(
+        self, radius: float, formation_width: float, params: ReconfigParams | None = None, kappa_floor: float = 0.0
+    ) -> None:
         self.radius = radius
         self.formation_width = formation_width
         self.params = params or ReconfigParams()
+        self.kappa_floor = kappa_floor
         self.mode: Mode = "formation"
         self.kappa = 1.0
         self._wide_for = 0.0  # s the width has been above the exit threshold while tailgating
 
     @property
     def enter_width(self) -> float:
-        return self.params.lam * self.radius
+        """lam * r, or wider where the shape shrunk to fit would bring its slots closer than the
+        controller keeps drones apart (kappa_floor): a large ring goes single file, not into a crush."""
+        return max(self.params.lam * self.radius, self.kappa_floor * self.formation_width + 2.0 * self.radius)
 
     @property
     def exit_width(self) -> float:

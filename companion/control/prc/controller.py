@@ -44,7 +44,7 @@ import time
 import numpy as np
 from pydantic import Field
 
-from companion.control.formation import formation_width, offsets_enu
+from companion.control.formation import formation_width, offsets_enu, slot_gap
 from companion.control.prc.problem import Dims, Problem, build_problem
 from companion.control.prc.solver import DEFAULT_VARIANT, VARIANTS, PrcSolver
 from companion.control.reconfiguration import Reconfiguration, ReconfigurationTuning
@@ -113,7 +113,9 @@ class PrcController:
         self.d_ref = prm.gap(r)
         self.corridor = prm.block_corridor or r + 0.15
         self.width_params = prm.width_params()
-        self.reconf = Reconfiguration(r, formation_width(offsets), prm.reconfig_params())
+        self.reconf = Reconfiguration(
+            r, formation_width(offsets), prm.reconfig_params(), (2.0 * r + prm.margin_neighbour) / slot_gap(offsets)
+        )
         self.dims = Dims(prm.horizon_steps, prm.max_neighbours, prm.max_points)
         self.problem = _problem(self.dims)
         self.solver = PrcSolver(self.problem, prm.solver)
