@@ -85,6 +85,14 @@ def test_in_the_open_a_drone_leaves_the_file_only_after_the_one_it_follows(leade
     assert d.mode == leader_mode
 
 
+def test_in_formation_the_shape_shrinks_as_one():
+    shrunk = replace(nb(1, (1.0, 3.0, 5.0)), kappa=0.5)  # a neighbour at a narrowing this drone does not see yet
+    queued = replace(nb(2, (2.0, 3.0, 5.0)), mode="tailgating", kappa=0.0)
+    d = fresh().decide(obs(neighbours=[shrunk, queued]))
+    assert d.mode == "formation" and d.kappa == 0.5  # the file's kappa 0 is not the formation's
+    assert fresh(shared_kappa=False).decide(obs(neighbours=[shrunk, queued])).kappa == 1.0
+
+
 def test_one_facing_wall_in_the_way_means_single_file_and_braking():
     face = np.column_stack([np.full(41, 1.0), np.linspace(3.5, 6.5, 41)])  # x = 1, from y 3.5 up; drone at y 4.5
     c = fresh()

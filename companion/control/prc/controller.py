@@ -92,6 +92,9 @@ class PrcParams(ReconfigurationTuning):
     )
     plan_max_age_s: float = Field(default=0.6, ge=0.0, description="the previous plan is reused this long at most")
     reconfigure: bool = Field(default=True, description="False: PFC, the full formation always (kappa 1)")
+    shared_kappa: bool = Field(
+        default=True, description="in formation, the smallest kappa of the drones flying it: the shape shrinks as one"
+    )
     keep_file: bool = Field(default=True, description="stay in single file while the drone followed is in it")
 
 
@@ -291,6 +294,11 @@ class PrcController:
             if blocked or (queued and prm.keep_file):
                 w_eff = min(width if width is not None else math.inf, self.reconf.enter_width)
             mode, kappa = self.reconf.update(w_eff, dt)
+            if mode == "formation" and prm.shared_kappa:
+                # each drone's own kappa would have the front, at a narrowing, shrink towards a rear
+                # still at full scale, so the rest held it back at the mouth (10 drones stalled there)
+                heard = [nb.kappa for nb in obs.neighbours if nb.mode == "formation" and math.isfinite(nb.kappa)]
+                kappa = min([kappa, *[min(1.0, max(0.0, float(k))) for k in heard]])
         else:  # PFC: the width is only reported; self.reconf stays at formation, kappa 1 (the fallback reads it)
             opening, blocked, mode, kappa = None, False, "formation", 1.0
 
