@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.daemon.flight_log import read_flight_log
+from companion.flight_records import read_flight_log
 from companion.scenario import SCENARIO_DIR, load_scenario
 from sim_bridge.sil.launcher import SilOptions, companion_config
 from tests.procs import start_companion, stop

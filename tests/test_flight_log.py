@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from companion.daemon.flight_log import FlightLog, read_flight_log
+from companion.daemon.flight_log import FlightLog
+from companion.flight_records import read_flight_log
 
 
 def test_a_reader_sees_only_whole_lines_while_the_daemon_writes(tmp_path: Path) -> None:

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from companion.daemon.flight_log import read_flight_log
 from companion.errors import UserError
+from companion.flight_records import read_flight_log
 from companion.link import px4
 from companion.link.mavsdk_link import MavsdkLink, mavsdk_url
 from companion.scenario import SCENARIO_DIR, load_scenario

@@ -1,7 +1,7 @@
 """The flight log: one JSON line per control tick and one per lifecycle event.
 
 Line-buffered and flushed as it goes, so a crash or a kill loses at most the line
-being written.
+being written; `companion.flight_records` reads it back.
 """
 
 from __future__ import annotations
@@ -29,22 +29,6 @@ def _plain(value: Any) -> Any:
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items()}
     return value
-
-
-def read_flight_log(path: Path) -> list[dict]:
-    """The log's records, [] if it does not exist yet. Only whole lines: the daemon may be
-    writing the last one while this reads, or a kill may have cut it."""
-    if not path.exists():
-        return []
-    records = []
-    for line in path.read_text(encoding="utf-8").splitlines(keepends=True):
-        if not line.endswith("\n"):
-            break  # being written
-        try:
-            records.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue  # cut by a kill, then appended to by a restarted daemon
-    return records
 
 
 class FlightLog:

@@ -28,8 +28,8 @@ import tomli_w
 
 from companion.control.registry import make_controller
 from companion.control.types import controller_setup
-from companion.daemon.flight_log import read_flight_log
 from companion.errors import UserError
+from companion.flight_records import read_flight_log
 from companion.operator.client import SwarmControl
 from companion.scenario import Scenario
 from sim_bridge.report import write_report

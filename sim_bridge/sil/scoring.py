@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.control.references import swarm_references
-from companion.daemon.flight_log import read_flight_log
+from companion.flight_records import read_flight_log
 from companion.geometry import distance_to_edges, inside_any, polygon_edges
 from companion.scenario import Scenario
 from sim_bridge.sil.truth import TruthTrack
