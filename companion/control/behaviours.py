@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import Field
 
+from companion.control.prediction import plain, predict
 from companion.control.types import Decision, Mode, Observation
 from companion.settings import Strict
 
@@ -100,30 +101,40 @@ def obstacle_contacts(points: np.ndarray, away: np.ndarray, eps: float, band: fl
 def read_neighbours(
     obs: Observation, own_id: int, lead: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
-    """Neighbours' (m, 2) positions at obs.t and at obs.t + lead, (m, 2) velocities, (m,) ids; how many were dropped."""
-    now, ahead, vel, ids, dropped = [], [], [], [], 0
-    for nb in obs.neighbours:
-        if nb.drone_id == own_id:
-            continue
+    """Neighbours' (m, 2) positions at obs.t and at obs.t + lead, (m, 2) velocities, (m,) ids; how many were dropped.
+
+    Well-formed states are predicted together (`prediction.predict`, the same numbers as
+    `position_at`); any other is read alone, as before, and dropped if it does not give finite numbers."""
+    others = [nb for nb in obs.neighbours if nb.drone_id != own_id]
+    fast = [plain(nb) for nb in others]
+    m = len(others)
+    at = np.empty((m, 2, 3))  # now, at the lead
+    vel = np.empty((m, 3))
+    keep = np.array(fast, dtype=bool)
+    rows = np.flatnonzero(keep)
+    if len(rows):  # large finite numbers may overflow: dropped below
+        at[rows], keep[rows] = predict([others[i] for i in rows], np.array([obs.t, obs.t + lead], dtype=float))
+        vel[rows] = [others[i].velocity for i in rows]
+    dropped = 0
+    for i in np.flatnonzero(~keep):
+        nb = others[i]
         try:
             with np.errstate(all="ignore"):  # inf * 0 in a garbage state: dropped just below
-                q = np.asarray(nb.position_at(obs.t), dtype=float).reshape(3)
-                q_lead = np.asarray(nb.position_at(obs.t + lead), dtype=float).reshape(3)
-            w = np.asarray(nb.velocity, dtype=float).reshape(3)
+                at[i, 0] = np.asarray(nb.position_at(obs.t), dtype=float).reshape(3)
+                at[i, 1] = np.asarray(nb.position_at(obs.t + lead), dtype=float).reshape(3)
+            vel[i] = np.asarray(nb.velocity, dtype=float).reshape(3)
         except (ValueError, TypeError, IndexError):
             dropped += 1
             continue
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(q_lead)) and np.all(np.isfinite(w))):
-            dropped += 1
-            continue
-        now.append(q[:2])
-        ahead.append(q_lead[:2])
-        vel.append(w[:2])
-        ids.append(nb.drone_id)
-    if not now:
+        keep[i] = True
+    finite = np.isfinite(at).all(axis=(1, 2)) & np.isfinite(vel).all(axis=1)
+    dropped += int((keep & ~finite).sum())
+    keep &= finite
+    if not keep.any():
         empty = np.zeros((0, 2))
         return empty, empty, empty, np.zeros(0, dtype=int), dropped
-    return np.array(now), np.array(ahead), np.array(vel), np.array(ids, dtype=int), dropped
+    ids = np.array([others[i].drone_id for i in np.flatnonzero(keep)], dtype=int)
+    return at[keep, 0, :2].copy(), at[keep, 1, :2].copy(), vel[keep, :2].copy(), ids, dropped
 
 
 def read_points(obs: Observation) -> tuple[np.ndarray, int]:

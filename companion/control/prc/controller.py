@@ -47,6 +47,7 @@ from pydantic import Field
 from companion.control.formation import formation_width, offsets_enu
 from companion.control.prc.problem import Dims, Problem, build_problem
 from companion.control.prc.solver import DEFAULT_VARIANT, VARIANTS, PrcSolver
+from companion.control.prediction import plain, predict
 from companion.control.reconfiguration import Reconfiguration, ReconfigurationTuning
 from companion.control.references import formation_reference, leader_index, tailgating_reference
 from companion.control.types import ControllerSetup, Decision, Observation, checked_geometry
@@ -146,28 +147,38 @@ class PrcController:
 
     # -- inputs ------------------------------------------------------------------------------
     def _neighbours(self, obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-        """(m, P+1, 2) neighbours' positions at t + k h (k = 0..P), (m,) ids, (m,) tailgating flags; dropped count."""
+        """(m, P+1, 2) neighbours' positions at t + k h (k = 0..P), (m,) ids, (m,) tailgating flags; dropped count.
+
+        Well-formed states are predicted together (`prediction.predict`, the numbers of `positions_at`);
+        any other alone, as before."""
         P, h = self.params.horizon_steps, self.params.step
         times = obs.t + h * np.arange(P + 1)
-        preds, ids, tail, dropped = [], [], [], 0
-        for nb in obs.neighbours:
-            if nb.drone_id == self.setup.drone_id:
-                continue
+        others = [nb for nb in obs.neighbours if nb.drone_id != self.setup.drone_id]
+        keep = np.array([plain(nb) for nb in others], dtype=bool)
+        paths = np.empty((len(others), P + 1, 2))
+        rows = np.flatnonzero(keep)
+        if len(rows):
+            pred, keep[rows] = predict([others[i] for i in rows], times)
+            paths[rows] = pred[:, :, :2]
+        dropped = 0
+        for i in np.flatnonzero(~keep):
             try:
                 with np.errstate(all="ignore"):
-                    path = np.asarray(nb.positions_at(times), dtype=float).reshape(len(times), 3)[:, :2]
+                    paths[i] = np.asarray(others[i].positions_at(times), dtype=float).reshape(len(times), 3)[:, :2]
             except (ValueError, TypeError, IndexError, AttributeError):
                 dropped += 1
                 continue
-            if not np.all(np.isfinite(path)) or np.abs(path).max() > 1e6:
-                dropped += 1
-                continue
-            preds.append(path)
-            ids.append(int(nb.drone_id))
-            tail.append(nb.mode == "tailgating")
-        if not preds:
+            keep[i] = True
+        with np.errstate(invalid="ignore"):
+            usable = np.isfinite(paths).all(axis=(1, 2)) & (np.abs(paths).max(axis=(1, 2), initial=0.0) <= 1e6)
+        dropped += int((keep & ~usable).sum())
+        keep &= usable
+        if not keep.any():
             return np.zeros((0, P + 1, 2)), np.zeros(0, dtype=int), np.zeros(0, dtype=bool), dropped
-        return np.array(preds), np.array(ids, dtype=int), np.array(tail, dtype=bool), dropped
+        kept = [others[i] for i in np.flatnonzero(keep)]
+        ids = np.array([int(nb.drone_id) for nb in kept], dtype=int)
+        tail = np.array([nb.mode == "tailgating" for nb in kept], dtype=bool)
+        return paths[keep], ids, tail, dropped
 
     @staticmethod
     def _points(obs: Observation) -> tuple[np.ndarray, int]:
