@@ -174,8 +174,9 @@ def encode_state(msg: StateMessage) -> bytes:
     return header + traj.astype("<f4").tobytes()
 
 
-def decode_state(data: bytes | bytearray | memoryview) -> StateMessage:
-    """Parse a v1 state message; raise a WireError subclass (never anything else) if it is not one."""
+def _decode(data: bytes | bytearray | memoryview) -> tuple:
+    """The checked fields of a v1 state message: (drone_id, seq, t, health, (3,) position, (3,) velocity, mode,
+    kappa, (K, 3) trajectory, trajectory_dt); a WireError subclass (never anything else) if it is not one."""
     n = len(data)
     if n > MAX_PAYLOAD_BYTES:
         raise OversizedPayload(f"payload of {n} bytes exceeds {MAX_PAYLOAD_BYTES}")
@@ -209,7 +210,7 @@ def decode_state(data: bytes | bytearray | memoryview) -> StateMessage:
     ) = _HEADER.unpack_from(data, 0)
     if k > MAX_TRAJECTORY_LEN:
         raise OversizedPayload(f"trajectory of {k} points exceeds {MAX_TRAJECTORY_LEN}")
-    expected = encoded_size(k)
+    expected = HEADER_SIZE + TRAJECTORY_POINT_SIZE * k
     if n < expected:
         raise TruncatedPayload(f"payload of {n} bytes is shorter than the {expected} its {k}-point trajectory needs")
     if n > expected:
@@ -217,25 +218,38 @@ def decode_state(data: bytes | bytearray | memoryview) -> StateMessage:
     mode = _CODE_TO_MODE.get(mode_code)
     if mode is None:
         raise MalformedPayload(f"unknown mode code {mode_code}")
-    scalars = (t, px, py, pz, vx, vy, vz, kappa, traj_dt)
-    if not all(math.isfinite(x) for x in scalars):
+    # the float32 fields are at most 3.4e38 each, so their sum overflows only through an inf or a NaN among them
+    if not (math.isfinite(t) and math.isfinite(px + py + pz + vx + vy + vz + kappa + traj_dt)):
         raise MalformedPayload("non-finite number in header")
     if traj_dt < 0.0 or (k > 0 and traj_dt <= 0.0):
         raise MalformedPayload(f"trajectory_dt {traj_dt} invalid for a {k}-point trajectory")
     raw = np.frombuffer(data, dtype="<f4", count=3 * k, offset=HEADER_SIZE)
     # Check before widening: casting a signalling NaN warns, and warnings may be errors.
-    if not np.all(np.isfinite(raw)):
+    if not np.isfinite(raw).all():
         raise MalformedPayload("non-finite number in trajectory")
     traj = raw.astype(np.float64).reshape(k, 3)
+    return drone_id, seq, t, health, np.array((px, py, pz)), np.array((vx, vy, vz)), mode, kappa, traj, traj_dt
+
+
+def decode_state(data: bytes | bytearray | memoryview) -> StateMessage:
+    """Parse a v1 state message; raise a WireError subclass (never anything else) if it is not one."""
+    drone_id, seq, t, health, pos, vel, mode, kappa, traj, traj_dt = _decode(data)
     return StateMessage(
         drone_id=drone_id,
         seq=seq,
         t=t,
-        position=np.array((px, py, pz)),
-        velocity=np.array((vx, vy, vz)),
+        position=pos,
+        velocity=vel,
         mode=mode,
         kappa=kappa,
         health=health,
         trajectory=traj,
         trajectory_dt=traj_dt,
     )
+
+
+def decode_neighbour(data: bytes | bytearray | memoryview) -> tuple[NeighbourState, int]:
+    """`decode_state(data).to_neighbour()` and the message's seq, without the StateMessage in between
+    (the receive path does this for every neighbour's every message); the same checks and WireErrors."""
+    drone_id, seq, t, _health, pos, vel, mode, kappa, traj, traj_dt = _decode(data)
+    return NeighbourState(drone_id, t, pos, vel, mode, kappa, traj, traj_dt), seq

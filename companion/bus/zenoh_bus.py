@@ -27,7 +27,7 @@ import numpy as np
 import zenoh
 
 from companion.bus import keys
-from companion.bus.wire import StateMessage, WireEncodeError, WireError, decode_state, encode_state
+from companion.bus.wire import StateMessage, WireEncodeError, WireError, decode_neighbour, encode_state
 from companion.control.types import NeighbourState
 from companion.errors import UserError
 
@@ -335,37 +335,36 @@ class SwarmBus:
         if self._closed:
             return
         try:
-            msg = decode_state(payload)
+            state, seq = decode_neighbour(payload)
         except WireError as exc:
             self._count(exc.reason)
             return
-        if msg.drone_id == self.drone_id:
+        if state.drone_id == self.drone_id:
             self._count("own_echo")
             return
-        if keys.drone_id_from_state_key(key) != msg.drone_id:
+        if keys.drone_id_from_state_key(key) != state.drone_id:
             self._count("key_mismatch")
             return
         with self._lock:
-            entry = self._table.get(msg.drone_id)
-            if entry is not None and msg.seq <= entry.seq:
-                restarted = (msg.t - entry.state.t > self._seq_reset_after) or (
+            entry = self._table.get(state.drone_id)
+            if entry is not None and seq <= entry.seq:
+                restarted = (state.t - entry.state.t > self._seq_reset_after) or (
                     received_mono - entry.received_mono > self._seq_reset_after
                 )
                 if not restarted:
                     self._counters["duplicate_or_old"] += 1
                     return
                 self._counters["seq_reset"] += 1
-            lateness = received_wall - msg.t
+            lateness = received_wall - state.t
             if entry is not None and entry.offsets and lateness - min(entry.offsets) > self._late_after:
                 entry.offsets.append(lateness)
                 self._counters["stale"] += 1
                 return
-            state = msg.to_neighbour()
             if entry is None:
-                entry = _Neighbour(state=state, seq=msg.seq, received_mono=received_mono)
-                self._table[msg.drone_id] = entry
+                entry = _Neighbour(state=state, seq=seq, received_mono=received_mono)
+                self._table[state.drone_id] = entry
             else:
-                entry.state, entry.seq, entry.received_mono = state, msg.seq, received_mono
+                entry.state, entry.seq, entry.received_mono = state, seq, received_mono
             entry.offsets.append(lateness)
             self._counters["accepted"] += 1
 
