@@ -17,7 +17,13 @@ Clustering choices (see `WidthParams`):
 - a cluster's side is the sign of its mean lateral coordinate, so a wall that curves
   across the travel line (a funnel) stays on one side instead of splitting in two.
 
-DBSCAN on <= 72 points takes about 1 ms. We hand it the distance matrix
+With min_samples 1 or 2 (the default) DBSCAN has no border points: a point with one
+neighbour within eps is already a core point, so the clusters are the groups linked by
+hops of <= eps, and with 2 a point without a neighbour is noise. `cluster_labels` computes
+exactly that in numpy (`behaviours.single_linkage`, labels numbered in sklearn's order);
+only a larger min_samples goes to sklearn, imported then. Importing sklearn took 1.2 of a
+companion's 2.1 s of imports, on 2 cores shared by 20 booting companions.
+On that path DBSCAN on <= 72 points takes about 1 ms. We hand it the distance matrix
 (metric="precomputed"): its own brute-force search goes through threaded BLAS/OpenMP,
 which on a busy 2-core companion computer spiked to 30-40 ms per call; the
 precomputed path stays at 1-2 ms. sklearn's input validation is skipped on our
@@ -29,8 +35,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import sklearn
-from sklearn.cluster import DBSCAN
+
+from companion.control.behaviours import single_linkage
 
 
 @dataclass(frozen=True)
@@ -52,6 +58,18 @@ def cluster_labels(points: np.ndarray, eps: float, min_samples: int) -> np.ndarr
     """DBSCAN labels (-1 = noise) of finite (k, 2) points, single-threaded and allocation-light."""
     if len(points) == 0:
         return np.zeros(0, dtype=int)
+    if min_samples <= 2:  # no border points: linked groups, and (at 2) a point without a neighbour is noise
+        groups = single_linkage(points, eps)  # each point's group as its lowest index
+        first, labels = np.unique(groups, return_inverse=True)  # sklearn numbers clusters by their lowest index
+        if min_samples == 2:
+            alone = np.bincount(groups, minlength=len(points))[groups] == 1
+            if alone.any():
+                kept = np.unique(groups[~alone])
+                labels = np.where(alone, -1, np.searchsorted(kept, groups))
+        return labels.astype(np.intp)
+    import sklearn  # only here: it is slow to import (see the module docstring)
+    from sklearn.cluster import DBSCAN
+
     dist = np.hypot(points[:, None, 0] - points[None, :, 0], points[:, None, 1] - points[None, :, 1])
     with sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
         return DBSCAN(eps=eps, min_samples=min_samples, metric="precomputed").fit(dist).labels_
