@@ -102,14 +102,33 @@ def severity_of(text: str) -> int:
     return next((sev for word, sev in _SEVERITY if word in text), MAV.MAV_SEVERITY_INFO)
 
 
+BUNDLE_BYTES = 1200  # a bundle of stream messages is sent before it grows past this (within one Ethernet frame)
+
+
 class _Sender:
-    """File-like sink for the encoder: each packet goes to the remote and to the last peer."""
+    """File-like sink for the encoder: each packet goes to the remote and to the last peer.
+
+    While `bundle` is a list the packets collect in it instead, for one datagram (`VehicleEndpoint.send_due`)."""
 
     def __init__(self, endpoint: VehicleEndpoint) -> None:
         self.ep = endpoint
+        self.bundle: list[bytes] | None = None
+        self.size = 0
 
     def write(self, buf: bytes) -> None:
-        self.ep.sendto(buf)
+        if self.bundle is None:
+            self.ep.sendto(buf)
+            return
+        if self.size + len(buf) > BUNDLE_BYTES:
+            self.flush()
+        self.bundle.append(buf)
+        self.size += len(buf)
+
+    def flush(self) -> None:
+        if self.bundle:
+            self.ep.sendto(b"".join(self.bundle), len(self.bundle))
+            self.bundle.clear()
+        self.size = 0
 
 
 class VehicleEndpoint:
@@ -141,7 +160,8 @@ class VehicleEndpoint:
         self.sock: socket.socket | None = None
         self.peer: tuple[str, int] | None = None
         self.stats: Counter[str] = Counter()
-        self.tx = mavlink.MAVLink(_Sender(self), srcSystem=self.sysid, srcComponent=MAV.MAV_COMP_ID_AUTOPILOT1)
+        self._sender = _Sender(self)
+        self.tx = mavlink.MAVLink(self._sender, srcSystem=self.sysid, srcComponent=MAV.MAV_COMP_ID_AUTOPILOT1)
         self.rx = self._parser()
         self.telemetry = Telemetry(self.tx, vehicle, geo, lidar, boot_time)
         self.param_server = param_protocol.ParamServer(self.tx, vehicle.params, self.stats, self.say)
@@ -189,19 +209,20 @@ class VehicleEndpoint:
         self._cuts = [c for c in self._cuts if now < c[1]]
         self._link_down = any(a <= now for a, _b in self._cuts)
 
-    def sendto(self, buf: bytes) -> None:
+    def sendto(self, buf: bytes, messages: int = 1) -> None:
+        """Send one datagram of `messages` MAVLink packets (the counters count packets)."""
         if self.sock is None:
             return
         if self._link_down:
-            self.stats["cut_tx"] += 1
+            self.stats["cut_tx"] += messages
             return
         for addr in self._fixed if self.peer is None or self.peer in self._fixed else (*self._fixed, self.peer):
             try:
                 self.sock.sendto(buf, addr)
             except (BlockingIOError, ConnectionRefusedError):
-                self.stats["send_dropped"] += 1  # nobody listening yet, or a full buffer: UDP drops too
+                self.stats["send_dropped"] += messages  # nobody listening yet, or a full buffer: UDP drops too
             except OSError:
-                self.stats["send_errors"] += 1
+                self.stats["send_errors"] += messages
 
     def receive(self, now: float, budget: int = 256) -> None:
         """Drain up to `budget` datagrams from the socket."""
@@ -408,20 +429,29 @@ class VehicleEndpoint:
         A mode or arming change also sends a HEARTBEAT at once (on top of the 1 Hz ones), so a
         client sees a failsafe within a tick rather than up to a second later. Streams of a
         failed sensor keep their schedule but send nothing.
+
+        What one call sends goes out together, several messages to a datagram, as PX4's MAVLink
+        module sends what one iteration of its loop wrote: a datagram per tick instead of one per
+        message (a third of the sendto calls, and of the client's wake-ups).
         """
         self._update_link(now)
-        state = (self.vehicle.custom_mode, self.vehicle.armed)
-        if state != self._reported and MAV.MAVLINK_MSG_ID_HEARTBEAT in self._streams:
-            self.tx.send(self.telemetry.heartbeat(now))
-            self._reported = state
-        for mid, slot in self._streams.items():
-            dt, due = slot
-            if now >= due:
-                if self.telemetry.available(mid):
-                    self.tx.send(self.telemetry.producers[mid](now))
-                if mid == MAV.MAVLINK_MSG_ID_HEARTBEAT:
-                    self._reported = (self.vehicle.custom_mode, self.vehicle.armed)
-                slot[1] = due + dt if due + dt > now else now + dt  # no catch-up burst after a stall
+        self._sender.bundle = []
+        try:
+            state = (self.vehicle.custom_mode, self.vehicle.armed)
+            if state != self._reported and MAV.MAVLINK_MSG_ID_HEARTBEAT in self._streams:
+                self.tx.send(self.telemetry.heartbeat(now))
+                self._reported = state
+            for mid, slot in self._streams.items():
+                dt, due = slot
+                if now >= due:
+                    if self.telemetry.available(mid):
+                        self.tx.send(self.telemetry.producers[mid](now))
+                    if mid == MAV.MAVLINK_MSG_ID_HEARTBEAT:
+                        self._reported = (self.vehicle.custom_mode, self.vehicle.armed)
+                    slot[1] = due + dt if due + dt > now else now + dt  # no catch-up burst after a stall
+            self._sender.flush()
+        finally:
+            self._sender.bundle = None
 
     def vehicle_event(self, text: str) -> None:
         """The vehicle's `on_event`: to the simulator log and to the client as STATUSTEXT."""
