@@ -118,3 +118,28 @@ def test_time_per_call_on_a_full_scan():
     p50, p99 = np.percentile(times, [50, 99]) * 1e3
     print(f"estimate_width on {len(pts)} points: p50 {p50:.2f} ms, p99 {p99:.2f} ms")
     assert p50 < 50.0  # generous: only catches a pathological slowdown
+
+
+def test_clusters_are_sklearns_dbscan_without_importing_it():
+    """The default clustering (min_samples 2) gives DBSCAN's labels, and the companion never imports sklearn
+    for it (1.2 s of every companion's boot)."""
+    import subprocess
+    import sys
+
+    from sklearn.cluster import DBSCAN
+
+    from companion.control.width import cluster_labels
+
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        pts = rng.uniform(-3.0, 3.0, size=(int(rng.integers(1, 73)), 2)) * rng.choice([0.1, 0.3, 1.0])
+        dist = np.hypot(pts[:, None, 0] - pts[None, :, 0], pts[:, None, 1] - pts[None, :, 1])
+        for min_samples in (1, 2):
+            expected = DBSCAN(eps=0.4, min_samples=min_samples, metric="precomputed").fit(dist).labels_
+            assert np.array_equal(cluster_labels(pts, 0.4, min_samples), expected)
+    code = (
+        "import sys, numpy as np; from companion.control.width import estimate_width;"
+        "estimate_width(np.zeros(2), np.array([[1.0, 0.5], [1.1, 0.5], [1.0, -0.5], [1.1, -0.5]]), np.array([1.0, 0.0]), 3.0);"
+        "print('sklearn' in sys.modules)"
+    )
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "False"
