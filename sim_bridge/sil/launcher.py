@@ -48,7 +48,8 @@ from sim_bridge.simulator import local_port_offset
 SIM_READY_TIMEOUT_S = 30.0
 PROGRESS_S = 1.0  # how often the flight's progress is reported
 # companions connected to their autopilots and waiting for a start: N interpreters import numpy, zenoh,
-# pymavlink, casadi and scikit-learn at once (about 3 CPU s each), so a large swarm needs longer on 2 cores
+# pymavlink and casadi at once (about 1 CPU s each; scikit-learn, 1.2 s more, is no longer imported at
+# boot), so a large swarm needs longer on 2 cores
 DRONES_READY_TIMEOUT_S = 60.0
 DRONES_READY_S_PER_DRONE = 5.0
 POLL_S = 0.25
