@@ -7,9 +7,10 @@ all of them at once with the same arithmetic as `positions_at` (numpy's interp: 
 segment's slope times the offset into it, plus its start), so the numbers are bit for bit
 the same; `tests/test_prediction.py` checks that.
 
-Only well-formed states take this path (`plain`: float64 arrays of the right shapes, finite
-numbers, a strictly increasing time grid); the callers keep their one-at-a-time reading,
-with its error handling, for anything else (a garbage neighbour is dropped there, as before).
+Only well-formed states take this path (`plain`: float times and float64 arrays of the right
+shapes; then `predict` keeps those with finite numbers and a strictly increasing time grid); the
+callers keep their one-at-a-time reading, with its error handling, for anything else (a garbage
+neighbour is dropped there, as before).
 """
 
 from __future__ import annotations
