@@ -41,6 +41,7 @@ def _config(opt: SilOptions, i: int, case: str) -> dict:
     cfg = companion_config(opt, i, autostart=True)
     cfg["controller"]["name"] = "prc" if case == "controller" else "erc"
     cfg["swarm"] = {"id": f"fs-{case.split('-')[0]}", "size": 2 if case.startswith("pair") else 1}
+    cfg["formation"].pop("slots", None)  # the world's slots were for all the cases: each is a swarm of its own
     cfg["drone_id"] = 1 if case == "pair-b" else 0
     port = opt.zenoh_base_port + i
     cfg["zenoh"]["listen"] = [f"tcp/127.0.0.1:{port}"]
