@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import Field
 
-from companion.control.prediction import plain, predict
+from companion.control.prediction import read_paths
 from companion.control.types import Decision, Mode, Observation
 from companion.settings import Strict
 
@@ -101,40 +101,24 @@ def obstacle_contacts(points: np.ndarray, away: np.ndarray, eps: float, band: fl
 def read_neighbours(
     obs: Observation, own_id: int, lead: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
-    """Neighbours' (m, 2) positions at obs.t and at obs.t + lead, (m, 2) velocities, (m,) ids; how many were dropped.
-
-    Well-formed states are predicted together (`prediction.predict`, the same numbers as
-    `position_at`); any other is read alone, as before, and dropped if it does not give finite numbers."""
+    """Neighbours' (m, 2) positions at obs.t and at obs.t + lead, (m, 2) velocities, (m,) ids; how many were
+    dropped (`prediction.read_paths`, or a velocity that is not three finite numbers)."""
     others = [nb for nb in obs.neighbours if nb.drone_id != own_id]
-    fast = [plain(nb) for nb in others]
-    m = len(others)
-    at = np.empty((m, 2, 3))  # now, at the lead
-    vel = np.empty((m, 3))
-    keep = np.array(fast, dtype=bool)
-    rows = np.flatnonzero(keep)
-    if len(rows):  # large finite numbers may overflow: dropped below
-        at[rows], keep[rows] = predict([others[i] for i in rows], np.array([obs.t, obs.t + lead], dtype=float))
-        vel[rows] = [others[i].velocity for i in rows]
-    dropped = 0
-    for i in np.flatnonzero(~keep):
-        nb = others[i]
+    at, keep, dropped = read_paths(others, np.array([obs.t, obs.t + lead]))
+    vel = np.full((len(others), 3), np.nan)
+    for i in np.flatnonzero(keep):
         try:
-            with np.errstate(all="ignore"):  # inf * 0 in a garbage state: dropped just below
-                at[i, 0] = np.asarray(nb.position_at(obs.t), dtype=float).reshape(3)
-                at[i, 1] = np.asarray(nb.position_at(obs.t + lead), dtype=float).reshape(3)
-            vel[i] = np.asarray(nb.velocity, dtype=float).reshape(3)
-        except (ValueError, TypeError, IndexError):
-            dropped += 1
-            continue
-        keep[i] = True
-    finite = np.isfinite(at).all(axis=(1, 2)) & np.isfinite(vel).all(axis=1)
-    dropped += int((keep & ~finite).sum())
-    keep &= finite
+            vel[i] = np.asarray(others[i].velocity, dtype=float).reshape(3)
+        except (ValueError, TypeError):
+            pass
+    bad = keep & ~np.isfinite(vel).all(axis=1)
+    dropped += int(bad.sum())
+    keep &= ~bad
     if not keep.any():
         empty = np.zeros((0, 2))
         return empty, empty, empty, np.zeros(0, dtype=int), dropped
     ids = np.array([others[i].drone_id for i in np.flatnonzero(keep)], dtype=int)
-    return at[keep, 0, :2].copy(), at[keep, 1, :2].copy(), vel[keep, :2].copy(), ids, dropped
+    return at[keep, 0, :2], at[keep, 1, :2], vel[keep, :2], ids, dropped
 
 
 def read_points(obs: Observation) -> tuple[np.ndarray, int]:

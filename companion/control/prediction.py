@@ -83,6 +83,34 @@ def predict(states: Sequence[NeighbourState], times: np.ndarray) -> tuple[np.nda
     return out, done
 
 
+def read_paths(
+    states: Sequence[NeighbourState], times: np.ndarray, limit: float = np.inf
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """(n, T, 3) each state's `positions_at(times)`, (n,) which are usable, and how many were dropped.
+
+    The `plain` states are predicted together; any other is asked alone (a garbage state may
+    raise or give NaN). Usable: finite and at most `limit` in every coordinate."""
+    ts = np.asarray(times, dtype=float).reshape(-1)
+    paths = np.empty((len(states), len(ts), 3))
+    keep = np.array([plain(nb) for nb in states], dtype=bool)
+    rows = np.flatnonzero(keep)
+    if len(rows):
+        paths[rows], keep[rows] = predict([states[i] for i in rows], ts)
+    dropped = 0
+    for i in np.flatnonzero(~keep):
+        try:
+            with np.errstate(all="ignore"):  # inf * 0 in a garbage state: dropped just below
+                paths[i] = np.asarray(states[i].positions_at(ts), dtype=float).reshape(len(ts), 3)
+        except (ValueError, TypeError, IndexError, AttributeError):
+            dropped += 1
+            continue
+        keep[i] = True
+    with np.errstate(invalid="ignore"):
+        usable = np.isfinite(paths).all(axis=(1, 2)) & (np.abs(paths).max(axis=(1, 2), initial=0.0) <= limit)
+    dropped += int((keep & ~usable).sum())
+    return paths, keep & usable, dropped
+
+
 def _along_paths(
     ts: np.ndarray, t0: np.ndarray, grid: np.ndarray, pos: np.ndarray, traj: np.ndarray, vel: np.ndarray
 ) -> np.ndarray:

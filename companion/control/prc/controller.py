@@ -47,7 +47,7 @@ from pydantic import Field
 from companion.control.formation import formation_width, offsets_enu, slot_gap
 from companion.control.prc.problem import Dims, Problem, build_problem
 from companion.control.prc.solver import DEFAULT_VARIANT, VARIANTS, PrcSolver
-from companion.control.prediction import plain, predict
+from companion.control.prediction import read_paths
 from companion.control.reconfiguration import Reconfiguration, ReconfigurationTuning
 from companion.control.references import formation_reference, leader_index, tailgating_reference
 from companion.control.types import ControllerSetup, Decision, Observation, checked_geometry
@@ -152,39 +152,17 @@ class PrcController:
         }
 
     # -- inputs ------------------------------------------------------------------------------
-    def _neighbours(self, obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-        """(m, P+1, 2) neighbours' positions at t + k h (k = 0..P), (m,) ids, (m,) tailgating flags; dropped count.
-
-        Well-formed states are predicted together (`prediction.predict`, the numbers of `positions_at`);
-        any other alone, as before."""
+    def _neighbours(self, obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+        """(m, P+1, 2) neighbours' positions at t + k h (k = 0..P), (m,) ids, (m,) tailgating flags, (m,)
+        their kappas; how many were dropped (`prediction.read_paths`)."""
         P, h = self.params.horizon_steps, self.params.step
-        times = obs.t + h * np.arange(P + 1)
         others = [nb for nb in obs.neighbours if nb.drone_id != self.setup.drone_id]
-        keep = np.array([plain(nb) for nb in others], dtype=bool)
-        paths = np.empty((len(others), P + 1, 2))
-        rows = np.flatnonzero(keep)
-        if len(rows):
-            pred, keep[rows] = predict([others[i] for i in rows], times)
-            paths[rows] = pred[:, :, :2]
-        dropped = 0
-        for i in np.flatnonzero(~keep):
-            try:
-                with np.errstate(all="ignore"):
-                    paths[i] = np.asarray(others[i].positions_at(times), dtype=float).reshape(len(times), 3)[:, :2]
-            except (ValueError, TypeError, IndexError, AttributeError):
-                dropped += 1
-                continue
-            keep[i] = True
-        with np.errstate(invalid="ignore"):
-            usable = np.isfinite(paths).all(axis=(1, 2)) & (np.abs(paths).max(axis=(1, 2), initial=0.0) <= 1e6)
-        dropped += int((keep & ~usable).sum())
-        keep &= usable
-        if not keep.any():
-            return np.zeros((0, P + 1, 2)), np.zeros(0, dtype=int), np.zeros(0, dtype=bool), dropped
+        paths, keep, dropped = read_paths(others, obs.t + h * np.arange(P + 1), limit=1e6)
         kept = [others[i] for i in np.flatnonzero(keep)]
         ids = np.array([int(nb.drone_id) for nb in kept], dtype=int)
         tail = np.array([nb.mode == "tailgating" for nb in kept], dtype=bool)
-        return paths[keep], ids, tail, dropped
+        kappas = np.array([float(nb.kappa) for nb in kept], dtype=float)
+        return paths[keep, :, :2], ids, tail, kappas, dropped
 
     @staticmethod
     def _points(obs: Observation) -> tuple[np.ndarray, int]:
@@ -289,7 +267,7 @@ class PrcController:
         dt = s.dt if self._last_t is None or not 0.0 < t - self._last_t < 1.0 else t - self._last_t
         self._last_t = t
 
-        nbr, ids, tail, dropped_nbrs = self._neighbours(obs)
+        nbr, ids, tail, kappas, dropped_nbrs = self._neighbours(obs)
         pts, dropped_pts = self._points(obs)
 
         est = estimate_width(p, pts, self.u_ref, s.sensing_range, self.width_params)
@@ -308,8 +286,8 @@ class PrcController:
             if mode == "formation" and prm.shared_kappa:
                 # each drone's own kappa would have the front, at a narrowing, shrink towards a rear
                 # still at full scale, so the rest held it back at the mouth (10 drones stalled there)
-                heard = [nb.kappa for nb in obs.neighbours if nb.mode == "formation" and math.isfinite(nb.kappa)]
-                kappa = min([kappa, *[min(1.0, max(0.0, float(k))) for k in heard]])
+                heard = kappas[~tail & np.isfinite(kappas)]
+                kappa = float(min(kappa, np.clip(heard, 0.0, 1.0).min(initial=1.0)))
         else:  # PFC: the width is only reported; self.reconf stays at formation, kappa 1 (the fallback reads it)
             opening, blocked, mode, kappa = None, False, "formation", 1.0
 
@@ -330,16 +308,14 @@ class PrcController:
                 if c is not None:
                     ref = nbr[ok, 1:].mean(axis=0) + c
                     has_ref = 1.0
-            else:
-                k = k_lead
-                if k is not None:
-                    leader = int(ids[k])
-                    ref = nbr[k, 1:] + tailgating_reference(np.zeros(2), self.u_ref, self.d_ref)
-                    has_ref = 1.0
-                    # in file the desired speed is the leader's (along u_ref), not v_ref: a follower
-                    # that keeps v_ref while the leader slows at the gap overtakes it there
-                    lead_v = float((nbr[k, 1] - nbr[k, 0]) @ self.u_ref) / prm.step
-                    v_ref = float(np.clip(lead_v, 0.0, s.v_ref))
+            elif k_lead is not None:
+                leader = int(ids[k_lead])
+                ref = nbr[k_lead, 1:] + tailgating_reference(np.zeros(2), self.u_ref, self.d_ref)
+                has_ref = 1.0
+                # in file the desired speed is the leader's (along u_ref), not v_ref: a follower
+                # that keeps v_ref while the leader slows at the gap overtakes it there
+                lead_v = float((nbr[k_lead, 1] - nbr[k_lead, 0]) @ self.u_ref) / prm.step
+                v_ref = float(np.clip(lead_v, 0.0, s.v_ref))
         if has_ref == 0.0 and opening is not None:  # leading into a blocking wall: steer for its opening
             ref, has_ref = self._opening_path(p, opening), 1.0
 
