@@ -40,17 +40,21 @@ def ray_distances(
     return out
 
 
-def distance_to_edges(points: np.ndarray, edges: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-    """Distance from each (P, 2) point to the nearest edge; inf when there are no obstacles."""
+def closest_on_edges(points: np.ndarray, edges: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """(P, E, 2): for each of (P, 2) points, its closest point on each edge."""
     a, b = edges
-    if len(a) == 0:
-        return np.full(len(points), np.inf)
     e = b - a
     ee = np.maximum((e * e).sum(axis=1), 1e-12)
     rel = points[:, None, :] - a[None, :, :]  # (P, E, 2)
     s = np.clip((rel * e[None]).sum(axis=2) / ee[None], 0.0, 1.0)
-    closest = a[None] + s[..., None] * e[None]
-    return np.linalg.norm(points[:, None, :] - closest, axis=2).min(axis=1)
+    return a[None] + s[..., None] * e[None]
+
+
+def distance_to_edges(points: np.ndarray, edges: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Distance from each (P, 2) point to the nearest edge; inf when there are no obstacles."""
+    if len(edges[0]) == 0:
+        return np.full(len(points), np.inf)
+    return np.linalg.norm(points[:, None, :] - closest_on_edges(points, edges), axis=2).min(axis=1)
 
 
 def inside_any(points: np.ndarray, polygons: list[np.ndarray]) -> np.ndarray:

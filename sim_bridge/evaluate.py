@@ -349,7 +349,7 @@ class Grid:
 
 def resolve(args) -> Grid:
     """The grid from the eval flags; UserError names the bad flag."""
-    from companion.control.registry import CONTROLLERS
+    from companion.control.registry import CONTROLLERS, FORMATION_CONTROLLERS
     from sim_bridge.sil.cli import resolve_scenario
 
     names = _names(args.scenarios) if args.scenarios is not None else list(DEFAULT_SCENARIOS)
@@ -367,7 +367,7 @@ def resolve(args) -> Grid:
             scenarios = [s.with_drones(n) for s in scenarios for n in sizes]
         except UserError as exc:  # a size out of range, or one a scenario's explicit starts or slots cannot hold
             raise UserError(f"--drones {args.drones!r}: {exc}") from None
-    controllers = _names(args.controllers) if args.controllers is not None else list(CONTROLLERS)
+    controllers = _names(args.controllers) if args.controllers is not None else list(FORMATION_CONTROLLERS)
     if not controllers:
         raise UserError(f"--controllers: give at least one of {', '.join(CONTROLLERS)}")
     for c in controllers:

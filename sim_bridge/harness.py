@@ -12,6 +12,8 @@ For tests and benchmarks: the same controllers (by registry name) and the same s
   of `n_rays` beams ray-cast against the scenario (optional Gaussian range noise), and
   the NeighbourStates its neighbours built from their Decisions `neighbour_delay` ticks
   earlier (the bus latency). Commands can take effect `command_delay` ticks late.
+- With `safety` (a SafetyEnvelope), every command passes the daemon's safety filter
+  (companion.safety) before the plant, as in the SIL; `Flight.filtered` says when it acted.
 - Stops `goal_margin_s` after every drone passed the goal line ("goal"), when the swarm
   has stalled (`StallWatch`: the rearmost drone advanced less than `stall_margin_m` along
   u_ref in the last `stall_window_s`; "stalled"), or at `time_limit` ("time limit").
@@ -41,6 +43,7 @@ from companion.control.references import swarm_references
 from companion.control.registry import make_controller
 from companion.control.types import ControllerSetup, Decision, NeighbourState, Observation, controller_setup
 from companion.geometry import polygon_edges
+from companion.safety.filter import SafetyEnvelope, SafetyFilter
 from companion.scenario import Scenario, load_scenario
 from sim_bridge.sil.scoring import (
     STEADY_REFORM_S,
@@ -114,7 +117,8 @@ class Flight:
     widths: np.ndarray  # (K, N) diagnostics["width"], NaN when the controller had none
     solve_times: np.ndarray  # (K, N) s
     statuses: np.ndarray  # (K, N) str
-    commands: np.ndarray  # (K, N, 3)
+    commands: np.ndarray  # (K, N, 3) what reached the plant (after the safety filter, if one ran)
+    filtered: np.ndarray  # (K, N) bool: the safety filter changed the controller's command
     done: bool  # every drone passed the goal line
     ended: str  # why the flight stopped: "goal", "stalled" or "time limit"
     wall_time_s: float = 0.0
@@ -226,6 +230,7 @@ def fly(
     goal_margin_s: float = 0.5,
     stall_window_s: float | None = STALL_WINDOW_S,
     stall_margin_m: float = STALL_MARGIN_M,
+    safety: SafetyEnvelope | None = None,
 ) -> Flight:
     """Fly `scenario` with one `controller` (registry name, params) per drone; see the module docstring."""
     if neighbour_delay < 1 or command_delay < 0 or substeps < 1 or dt <= 0.0:
@@ -255,6 +260,8 @@ def fly(
     samples_p[0], samples_v[0] = pos, vel
     tick_p, tick_v = np.empty((ticks, n, 3)), np.empty((ticks, n, 3))
     cmds_log = np.zeros((ticks, n, 3))
+    filtered = np.zeros((ticks, n), dtype=bool)
+    guard = SafetyFilter(safety) if safety is not None else None
     kappas, widths, solve = np.empty((ticks, n)), np.full((ticks, n), np.nan), np.empty((ticks, n))
     modes = np.empty((ticks, n), dtype=object)
     statuses = np.empty((ticks, n), dtype=object)
@@ -278,8 +285,12 @@ def fly(
             hit = np.isfinite(ranges[i])
             pts = pos[i, :2] + ranges[i, hit, None] * dirs[hit]
             p_i, v_i = pos[i].copy(), vel[i].copy()
-            dec = ctrl.decide(Observation(t, p_i, v_i, tuple(s for s in seen if s.drone_id != i), pts))
+            obs = Observation(t, p_i, v_i, tuple(s for s in seen if s.drone_id != i), pts)
+            dec = ctrl.decide(obs)
             cmds[i] = dec.velocity
+            if guard is not None:
+                kept = guard.apply(obs, dec.velocity)
+                cmds[i], filtered[k, i] = kept.velocity, kept.intervened
             now.append(_state(i, t, p_i, v_i, dec))
             modes[k, i], kappas[k, i], statuses[k, i], solve[k, i] = dec.mode, dec.kappa, dec.status, dec.solve_time_s
             w = dec.diagnostics.get("width")
@@ -338,6 +349,7 @@ def fly(
         solve_times=solve[:K],
         statuses=statuses[:K].astype(str),
         commands=cmds_log[:K],
+        filtered=filtered[:K],
         done=crossed_at is not None,
         ended=ended,
         wall_time_s=time.perf_counter() - wall0,

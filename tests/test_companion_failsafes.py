@@ -51,6 +51,9 @@ def _config(opt: SilOptions, i: int, case: str) -> dict:
     safety = cfg.setdefault("safety", {})
     if case == "geofence":
         safety["geofence"] = [[-30.0, -30.0], [3.0, -30.0], [3.0, 30.0], [-30.0, 30.0]]  # the line leaves at x = 3
+        safety["filter"] = (
+            False  # the filter would stop it at the fence (tests/test_safety_filter.py): the failsafe alone
+        )
     if case == "battery":
         safety["battery_min_pct"] = 99.5  # the takeoff alone takes it below
         safety["on_low_battery"] = "land"

@@ -63,3 +63,22 @@ def test_default_scenario_five_drones_succeeds(tmp_path: Path, controller: str |
     # no process the launcher started is left running
     leftover = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
     assert leftover.stdout.strip() == "", f"orphans: {leftover.stdout}"
+
+
+@pytest.mark.timeout(300)
+def test_a_blind_controller_is_kept_from_collisions_by_the_safety_filter(tmp_path: Path) -> None:
+    """`straight` flies u_ref and ignores neighbours and walls (in-process it hits the walls of this passage);
+    in the SIL each companion's safety filter keeps the bodies apart and off the walls."""
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "sim_bridge.sil.cli", "run", "--out", str(out), "--controller", "straight",
+         "--mavlink-base-port", "19540", "--zenoh-base-port", "19447"],
+        capture_output=True, text=True, timeout=280,
+    )  # fmt: skip
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["collisions"] == 0, f"{metrics}\n{proc.stdout}\n{proc.stderr}"
+    assert metrics["min_separation_m"] >= 0.4 and metrics["min_obstacle_clearance_m"] >= 0.0
+    kept = metrics["safety_filter"]
+    assert kept["barriers"].get("obstacle", 0) > 0 and all(n > 0 for n in kept["per_drone"]), kept
+    track = read_truth(out / "truth.csv", 5)
+    assert (track.position[:, :, 0].max(axis=0) > 10.0).all()  # they flew into the passage, not hovered outside

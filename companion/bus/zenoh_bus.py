@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import collections
 import json
+import math
 import re
 import threading
 import time
@@ -387,16 +388,35 @@ class SwarmBus:
         With `within` (metres) and `around` (this drone's ENU position), only those whose last
         position is within that 3-D distance: the one-hop neighbourhood of a communication
         range, as the controllers assume, although the bus may carry the whole swarm."""
+        return self._heard(now, -math.inf, stale_after, around, within)
+
+    def silent(
+        self,
+        now: float | None = None,
+        stale_after: float = 0.5,
+        forget_after: float = 30.0,
+        *,
+        around: np.ndarray | None = None,
+        within: float | None = None,
+    ) -> tuple[NeighbourState, ...]:
+        """The last states of neighbours heard before but not within `stale_after` s (up to `forget_after` s
+        ago), by id: a drone that went silent may still be there, and the safety filter keeps clear of it."""
+        return self._heard(now, stale_after, forget_after, around, within)
+
+    def _heard(
+        self, now: float | None, after: float, until: float, around: np.ndarray | None, within: float | None
+    ) -> tuple[NeighbourState, ...]:
+        """Last states received more than `after` and at most `until` s before now, optionally near `around`."""
         now = self._mono() if now is None else now
         if within is not None:
             if around is None:
                 raise ValueError("neighbours(within=...) needs around=, this drone's position")
             centre = np.asarray(around, dtype=float).reshape(3)
         with self._lock:
-            fresh = [e.state for e in self._table.values() if now - e.received_mono <= stale_after]
+            heard = [e.state for e in self._table.values() if after < now - e.received_mono <= until]
         if within is not None:
-            fresh = [s for s in fresh if float(np.linalg.norm(s.position - centre)) <= within]
-        return tuple(sorted(fresh, key=lambda s: s.drone_id))
+            heard = [s for s in heard if float(np.linalg.norm(s.position - centre)) <= within]
+        return tuple(sorted(heard, key=lambda s: s.drone_id))
 
     def clock_offsets(self) -> dict[int, float]:
         """Per neighbour: our wall clock minus its timestamps, in s (min over recent samples, so ~offset + min latency).

@@ -14,6 +14,7 @@ from pydantic import BaseModel, ValidationError
 from companion.control.erc import ErcController, ErcParams
 from companion.control.pfc import PfcController, PfcParams
 from companion.control.prc import PrcController, PrcParams
+from companion.control.straight import StraightController, StraightParams
 from companion.control.types import Controller, ControllerSetup
 from companion.control.vshape import VshapeController, VshapeParams
 from companion.settings import validation_message
@@ -24,8 +25,11 @@ _FACTORIES: dict[str, tuple[type[BaseModel], Callable[[ControllerSetup, Any], Co
     "prc": (PrcParams, PrcController),
     "vshape": (VshapeParams, VshapeController),
     "pfc": (PfcParams, PfcController),
+    "straight": (StraightParams, StraightController),
 }
 CONTROLLERS: tuple[str, ...] = tuple(_FACTORIES)
+# the thesis' methods, compared by `eval` by default (`straight` only tests the safety filter)
+FORMATION_CONTROLLERS: tuple[str, ...] = ("erc", "prc", "vshape", "pfc")
 
 
 def make_controller(name: str, setup: ControllerSetup, params: dict | None = None) -> Controller:

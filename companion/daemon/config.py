@@ -244,6 +244,15 @@ class SafetySection(Strict):
     on_low_battery: Literal["land", "rtl"] = "land"
     on_neighbours_lost: Literal["hold", "continue"] = "hold"
     controller_fail_hold_s: float = Field(default=1.0, ge=0.0, le=10.0, description="brake this long, then hold")
+    # the safety filter (companion/safety/filter.py) every mission command passes
+    filter: bool = Field(default=True, description="false only for flight tests of a controller alone")
+    obstacle_margin_m: float = Field(default=0.05, ge=0.0, le=10.0, description="kept beyond the radius from walls")
+    brake_accel_mps2: float = Field(default=2.0, gt=0.0, le=20.0, description="the braking the filter counts on")
+    response_s: float = Field(default=0.3, gt=0.0, le=5.0, description="the vehicle's velocity time constant")
+    dead_time_s: float = Field(default=0.15, ge=0.0, le=5.0, description="a tick and the link")
+    max_vertical_speed_mps: float = Field(default=1.5, gt=0.0, le=10.0)
+    silent_growth_mps: float = Field(default=0.5, ge=0.0, le=20.0, description="a silent drone's disc grows so")
+    silent_forget_s: float = Field(default=30.0, ge=0.0, le=600.0, description="a silent drone is kept so long")
 
     @field_validator("geofence")
     @classmethod

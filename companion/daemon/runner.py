@@ -42,6 +42,7 @@ from companion.link.mavlink_link import CommandResult
 from companion.link.obstacle_distance import obstacle_points
 from companion.link.telemetry import Telemetry
 from companion.mission import FormationSpec, MissionSpec
+from companion.safety.filter import SafetyEnvelope, SafetyFilter
 from companion.settings import KeyProblem, validation_message
 
 PRIME_S = 1.0  # PX4 engages offboard only after about 1 s of setpoint stream
@@ -75,6 +76,23 @@ def safety_limits(cfg: CompanionConfig) -> SafetyLimits:
         on_low_battery=s.on_low_battery,
         on_neighbours_lost=s.on_neighbours_lost,
         controller_fail_hold_s=s.controller_fail_hold_s,
+    )
+
+
+def safety_envelope(cfg: CompanionConfig) -> SafetyEnvelope:
+    s = cfg.safety
+    return SafetyEnvelope(
+        radius=cfg.vehicle.radius,
+        min_separation=s.min_separation_m,
+        obstacle_margin=s.obstacle_margin_m,
+        max_speed=s.max_speed_mps,
+        max_vertical_speed=s.max_vertical_speed_mps,
+        brake_accel=s.brake_accel_mps2,
+        latency=s.response_s,
+        dead_time=s.dead_time_s,
+        geofence=np.array(s.geofence, dtype=float) if s.geofence else None,
+        altitude_band=(s.min_altitude_m, s.max_altitude_m),
+        silent_growth=s.silent_growth_mps,
     )
 
 
@@ -120,6 +138,8 @@ class Companion:
             self.log.close()
             raise
         self.failsafes = Failsafes(safety_limits(cfg), cfg.swarm.size)
+        self.safety = SafetyFilter(safety_envelope(cfg)) if cfg.safety.filter else None
+        self.interventions = 0
         self.phase = Phase.CONNECTING
         self.phase_since = time.monotonic()
         self._commands = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mavlink-cmd")
@@ -283,8 +303,13 @@ class Companion:
             self._failsafe(action)
         else:
             self._advance(tel, position, self.phase == Phase.MISSION and self._goal_reached(position, obs))
+        kept = None
         if self.phase == Phase.MISSION:
             command = np.zeros(3) if action is not None else decision.velocity  # a braking failsafe stops
+            if self.safety is not None:  # whatever the controller or failsafe asked, the filter has the last word
+                kept = self.safety.apply(obs, command, self._silent(position))
+                command = kept.velocity
+                self.interventions += kept.intervened
         elif self.phase in STREAMING:  # priming: hover in place until offboard is engaged
             command = np.zeros(3)
         else:
@@ -307,6 +332,8 @@ class Companion:
             kappa=decision.kappa,
             status=decision.status,
             failsafe=action.why if action is not None else None,
+            filter=list(kept.bound) if kept is not None and kept.intervened else None,
+            interventions=self.interventions,
             solve_ms=decision.solve_time_s * 1000.0,
             read_ms=(t1 - t0) * 1e3,
             decide_ms=(t2 - t1) * 1e3,
@@ -411,6 +438,14 @@ class Companion:
             mission = {**self.cfg.mission.model_dump(), "direction": list(self.cfg.mission.direction)}
             self._plan_dump = (self.cfg, mission, self.cfg.formation.model_dump(exclude_none=True))
         return self._plan_dump[1], self._plan_dump[2]
+
+    def _silent(self, position: np.ndarray) -> tuple:
+        """Neighbours heard before but not within the timeout: the filter keeps clear of where they may be."""
+        z = self.cfg.zenoh
+        return self.bus.silent(
+            time.monotonic(), z.neighbour_timeout_s, self.cfg.safety.silent_forget_s, around=position,
+            within=z.neighbour_range_m,
+        )  # fmt: skip
 
     def _virtual_points(self, position: np.ndarray) -> np.ndarray:
         """What a range sensor would see of the virtual obstacles (a rehearsal passage in an open field)."""

@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from companion.control.registry import CONTROLLERS
+from companion.control.registry import CONTROLLERS, FORMATION_CONTROLLERS
 from companion.errors import UserError, run_cli
 from companion.scenario import DEFAULT_SCENARIO, SCENARIO_DIR, load_scenario
 
@@ -61,7 +61,11 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     ev.add_argument(
         "--scenarios", default=None, help="comma-separated files or bundled names (default: thesis-passage-1,2)"
     )
-    ev.add_argument("--controllers", default=None, help=f"comma-separated, of {', '.join(CONTROLLERS)} (default: all)")
+    ev.add_argument(
+        "--controllers",
+        default=None,
+        help=f"comma-separated, of {', '.join(CONTROLLERS)} (default: the thesis methods, {', '.join(FORMATION_CONTROLLERS)})",
+    )
     ev.add_argument("--seeds", default="1-10", help="swarm seeds: 1-10, 1,4,7 or 3 (default 1-10)")
     ev.add_argument("--drones", default=None, help="swarm-size sweep, e.g. 4,5,7,10,15,20 (default: each scenario's)")
     ev.add_argument(

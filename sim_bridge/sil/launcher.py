@@ -232,6 +232,7 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
     metrics["start"] = start_info
     metrics["wall_time_s"] = round(time.monotonic() - started, 1)
     metrics["realtime"] = realtime_summary(opt.out / "logs", n)
+    metrics["safety_filter"] = safety_summary(opt.out / "logs", n)
     try:  # the plots must never cost the metrics
         metrics["report"] = str(write_report(opt.out / "report", track, sc, traces, metrics).relative_to(opt.out))
     except Exception as exc:  # noqa: BLE001
@@ -261,6 +262,16 @@ def mission_window(logs: Path, n: int, every: bool = True) -> tuple[float, float
 
 def _ticks(logs: Path, i: int) -> list[dict]:
     return [r for r in read_flight_log(logs / f"drone-{i}-flight.jsonl") if r.get("kind") == "tick"]
+
+
+def safety_summary(logs: Path, n: int) -> dict:
+    """How often each drone's safety filter changed its controller's command, and which barriers it kept."""
+    per_drone, kinds = [], collections.Counter()
+    for i in range(n):
+        acted = [r["filter"] for r in _ticks(logs, i) if r.get("filter")]
+        per_drone.append(len(acted))
+        kinds.update(b.split()[0] for bound in acted for b in bound)
+    return {"interventions": sum(per_drone), "per_drone": per_drone, "barriers": dict(sorted(kinds.items()))}
 
 
 def realtime_summary(logs: Path, n: int) -> dict:

@@ -1,0 +1,109 @@
+"""The safety filter between controller and link: closed loops on the harness' lagged plant
+(PX4-like velocity response) at the 10 Hz control rate, each commanding something unsafe."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from companion.control.types import NeighbourState, Observation
+from companion.geometry import polygon_edges, ray_distances
+from companion.safety.filter import SafetyEnvelope, SafetyFilter
+from companion.scenario import load_scenario
+from sim_bridge.harness import PLANT_MAX_ACCEL_XY, PLANT_MAX_ACCEL_Z, PLANT_TAU, fly, plant_step
+
+ENV = SafetyEnvelope()
+DT, SUB = 0.1, 10
+RAYS = np.linspace(0.0, 2.0 * np.pi, 72, endpoint=False)
+PASSAGE = load_scenario(Path(__file__).resolve().parent.parent / "configs" / "scenarios" / "thesis-passage-1.toml")
+
+
+def _loop(pos, commands, seconds, observe, env=ENV, silent=()):
+    """Fly N drones each commanding `commands[i]` through the filter; returns the (T, N, 3) positions."""
+    guard = SafetyFilter(env)
+    pos, vel = np.array(pos, dtype=float), np.zeros((len(pos), 3))
+    track = [pos.copy()]
+    for k in range(int(seconds / DT)):
+        cmds = np.array(
+            [guard.apply(observe(k * DT, i, pos, vel), commands[i], silent).velocity for i in range(len(pos))]
+        )
+        for _ in range(SUB):
+            pos, vel = plant_step(pos, vel, cmds, DT / SUB, PLANT_TAU, PLANT_MAX_ACCEL_XY, PLANT_MAX_ACCEL_Z)
+            track.append(pos.copy())
+    return np.array(track)
+
+
+def test_two_drones_commanded_head_on_at_2_mps_keep_the_minimum_separation():
+    def observe(t, i, pos, vel):
+        j = 1 - i
+        return Observation(t, pos[i].copy(), vel[i].copy(), (NeighbourState(j, t, pos[j].copy(), vel[j].copy()),))
+
+    track = _loop([[0.0, 0.0, 5.0], [10.0, 0.0, 5.0]], np.array([[2.0, 0, 0], [-2.0, 0, 0]]), 12.0, observe)
+    gap = np.linalg.norm(track[:, 0] - track[:, 1], axis=1)
+    assert gap.min() >= ENV.min_separation - 1e-3
+    assert gap[-1] < ENV.min_separation + 0.1  # they were stopped at the limit, not turned away early
+
+
+def test_a_drone_commanded_into_a_wall_stops_outside_it():
+    wall = np.array([[5.0, -20.0], [6.0, -20.0], [6.0, 20.0], [5.0, 20.0]])
+    edges = polygon_edges([wall])
+
+    def observe(t, i, pos, vel):
+        d = ray_distances(pos[i], RAYS, edges, 3.0)
+        hit = np.isfinite(d)
+        pts = pos[i, :2] + d[hit, None] * np.column_stack([np.cos(RAYS[hit]), np.sin(RAYS[hit])])
+        return Observation(t, pos[i].copy(), vel[i].copy(), (), pts)
+
+    track = _loop([[0.0, 0.0, 5.0]], np.array([[2.0, 0.4, 0.0]]), 10.0, observe)
+    clearance = 5.0 - track[:, 0, 0] - ENV.radius
+    assert clearance.min() > 0.0
+    assert clearance[-1] < ENV.obstacle_margin + 0.1  # it came up to the wall
+    assert track[-1, 0, 1] > 3.0  # and still slid along it, as commanded
+
+
+def test_a_drone_commanded_out_of_the_geofence_stays_inside():
+    fence = np.array([[-5.0, -5.0], [5.0, -5.0], [5.0, 5.0], [-5.0, 5.0]])
+    env = SafetyEnvelope(geofence=fence)
+    track = _loop(
+        [[0.0, 0.0, 5.0]], np.array([[0.0, -3.0, 0.0]]), 8.0, lambda t, i, p, v: Observation(t, p[i], v[i]), env
+    )
+    assert track[:, 0, 1].min() > -5.0 + ENV.radius - 1e-3
+
+
+def test_a_silent_neighbour_is_kept_clear_of_where_it_may_be():
+    # drone 1 was heard hovering 4 m ahead, 5 s ago: its disc has grown by 2.5 m
+    last = NeighbourState(1, 0.0, np.array([4.0, 0.0, 5.0]), np.zeros(3))
+    guard = SafetyFilter(ENV)
+    obs = Observation(5.0, np.array([0.0, 0.0, 5.0]), np.zeros(3))
+    assert np.allclose(guard.apply(obs, np.array([2.0, 0.0, 0.0])).velocity, [2.0, 0.0, 0.0])  # it knows nothing
+    kept = guard.apply(obs, np.array([2.0, 0.0, 0.0]), silent=(last,))
+    assert kept.bound == ("silent 1",)
+    assert kept.velocity[0] < 2.0
+    track = _loop([[0.0, 0.0, 5.0]], np.array([[2.0, 0.0, 0.0]]), 6.0,
+                  lambda t, i, p, v: Observation(5.0, p[i], v[i]), ENV, (last,))  # fmt: skip
+    assert (4.0 - track[:, 0, 0]).min() >= ENV.min_separation + 2.5 - 0.05  # within a few cm at 2 m/s
+    inside = guard.apply(Observation(5.0, np.array([1.1, 0.0, 5.0]), np.zeros(3)), np.array([2.0, 0, 0]), (last,))
+    assert inside.velocity[0] < 0.0  # 2.9 m from its last place, inside 0.5 + 2.5 m: it backs out
+
+
+def test_speed_altitude_band_and_a_non_finite_command_are_bounded():
+    guard = SafetyFilter(SafetyEnvelope(altitude_band=(1.0, 10.0), max_speed=3.0))
+    here = Observation(0.0, np.array([0.0, 0.0, 9.9]), np.zeros(3))
+    fast = guard.apply(here, np.array([30.0, 0.0, 5.0]))
+    assert np.hypot(*fast.velocity[:2]) <= 3.0 + 1e-9 and fast.velocity[2] < 0.5
+    assert set(fast.bound) == {"speed", "vertical"}
+    bad = guard.apply(here, np.array([np.nan, 1.0, 0.0]))
+    assert np.all(np.isfinite(bad.velocity)) and np.hypot(*bad.velocity[:2]) == 0.0
+
+
+def test_formation_flight_passes_nearly_untouched_and_a_blind_controller_is_kept_off_walls():
+    """ERC flies passage 1 as without the filter; `straight`, which ignores everything, hits the walls
+    without it and nothing with it."""
+    formation = fly(PASSAGE, "erc", seed=1, safety=ENV)
+    assert formation.done and formation.filtered.mean() < 0.1
+    blind = fly(PASSAGE, "straight", seed=1, time_limit=40.0)
+    assert blind.min_clearance() < 0.0
+    kept = fly(PASSAGE, "straight", seed=1, time_limit=40.0, safety=ENV)
+    assert kept.min_clearance() > 0.0 and kept.min_separation() > 2 * ENV.radius
+    assert kept.filtered.any()
