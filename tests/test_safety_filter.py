@@ -72,19 +72,22 @@ def test_a_drone_commanded_out_of_the_geofence_stays_inside():
 
 
 def test_a_silent_neighbour_is_kept_clear_of_where_it_may_be():
-    # drone 1 was heard hovering 4 m ahead, 5 s ago: its disc has grown by 2.5 m
+    # drone 1 was heard hovering 4 m ahead, 3 s ago: its disc has grown by 1.5 m (the cap)
     last = NeighbourState(1, 0.0, np.array([4.0, 0.0, 5.0]), np.zeros(3))
     guard = SafetyFilter(ENV)
-    obs = Observation(5.0, np.array([0.0, 0.0, 5.0]), np.zeros(3))
-    assert np.allclose(guard.apply(obs, np.array([2.0, 0.0, 0.0])).velocity, [2.0, 0.0, 0.0])  # it knows nothing
-    kept = guard.apply(obs, np.array([2.0, 0.0, 0.0]), silent=(last,))
-    assert kept.bound == ("silent 1",)
-    assert kept.velocity[0] < 2.0
-    track = _loop([[0.0, 0.0, 5.0]], np.array([[2.0, 0.0, 0.0]]), 6.0,
-                  lambda t, i, p, v: Observation(5.0, p[i], v[i]), ENV, (last,))  # fmt: skip
-    assert (4.0 - track[:, 0, 0]).min() >= ENV.min_separation + 2.5 - 0.05  # within a few cm at 2 m/s
-    inside = guard.apply(Observation(5.0, np.array([1.1, 0.0, 5.0]), np.zeros(3)), np.array([2.0, 0, 0]), (last,))
-    assert inside.velocity[0] < 0.0  # 2.9 m from its last place, inside 0.5 + 2.5 m: it backs out
+    obs = Observation(3.0, np.array([0.0, 0.0, 5.0]), np.zeros(3))
+    fast = np.array([3.0, 0.0, 0.0])
+    assert np.allclose(guard.apply(obs, fast).velocity, fast)  # not told of it, it would fly on
+    kept = guard.apply(obs, fast, silent=(last,))
+    assert kept.bound == ("silent 1",) and kept.velocity[0] < 3.0
+    track = _loop([[0.0, 0.0, 5.0]], fast[None], 6.0, lambda t, i, p, v: Observation(3.0, p[i], v[i]), ENV, (last,))
+    assert (4.0 - track[:, 0, 0]).min() >= ENV.min_separation + 1.5 - 0.05  # within a few cm at 3 m/s
+
+    def at(x: float, t: float) -> float:
+        return guard.apply(Observation(t, np.array([x, 0.0, 5.0]), np.zeros(3)), fast, (last,)).velocity[0]
+
+    assert at(2.1, 3.0) < 0.0  # 1.9 m from its last place, inside 0.5 + 1.5 m: it backs out
+    assert at(1.9, 20.0) >= 0.0  # 20 s on, the disc is still 1.5 m: 2.1 m away is outside it
 
 
 def test_speed_altitude_band_and_a_non_finite_command_are_bounded():

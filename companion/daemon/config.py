@@ -252,6 +252,7 @@ class SafetySection(Strict):
     dead_time_s: float = Field(default=0.15, ge=0.0, le=5.0, description="a tick and the link")
     max_vertical_speed_mps: float = Field(default=1.5, gt=0.0, le=10.0)
     silent_growth_mps: float = Field(default=0.5, ge=0.0, le=20.0, description="a silent drone's disc grows so")
+    silent_max_growth_m: float = Field(default=1.5, ge=0.0, le=50.0, description="... up to this")
     silent_forget_s: float = Field(default=30.0, ge=0.0, le=600.0, description="a silent drone is kept so long")
 
     @field_validator("geofence")

@@ -93,6 +93,7 @@ def safety_envelope(cfg: CompanionConfig) -> SafetyEnvelope:
         geofence=np.array(s.geofence, dtype=float) if s.geofence else None,
         altitude_band=(s.min_altitude_m, s.max_altitude_m),
         silent_growth=s.silent_growth_mps,
+        silent_max_growth=s.silent_max_growth_m,
     )
 
 

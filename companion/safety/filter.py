@@ -15,7 +15,9 @@ c tau + c^2 / (2 a) = h. A barrier already crossed (h < 0) asks for moving back 
   POINT_WINDOW_RAD of bearing (each wall's foot, a corner) are barriers.
 - A neighbour gone silent is kept at its last known state: its autopilot keeps the last
   setpoint for `silent_coast_s` (PX4's COM_OF_LOSS_T), then brakes to a stop, and the
-  barrier is widened by a disc growing at `silent_growth` m/s since it was last heard.
+  barrier is widened by a disc growing at `silent_growth` m/s since it was last heard
+  (up to `silent_max_growth`).
+- A live neighbour more than min_separation + vertical_clear above or below is no barrier.
 - The vertical speed is bounded apart: within the altitude band and the vertical limit.
 
 Pure (Observation + command in, FilteredCommand out, nothing kept between ticks), so the
@@ -56,6 +58,8 @@ class SafetyEnvelope:
     altitude_band: tuple[float, float] | None = None  # (min, max) m
     silent_coast_s: float = 1.0
     silent_growth: float = 0.5  # m/s
+    silent_max_growth: float = 1.5  # m: an autopilot that lost its companion holds position, it does not wander
+    vertical_clear: float = 1.0  # m beyond min_separation: a neighbour so far above or below is no barrier
 
 
 @dataclass(frozen=True)
@@ -144,14 +148,17 @@ class SafetyFilter:
             closing = -(n @ v_own) + n @ v_other
             return approach_speed(after_momentum(h, closing, env), env.brake_accel, env.latency)
 
-        for s in obs.neighbours:
+        level = [
+            s for s in obs.neighbours if abs(float(s.position[2]) - p[2]) <= env.min_separation + env.vertical_clear
+        ]
+        for s in level:
             n, h = _away(p[:2], np.asarray(s.position_at(obs.t), dtype=float)[None, :2], env.min_separation)
             v_j = np.asarray(s.velocity, dtype=float)[:2]
             c = speed(n, h, v_j)
             add(n, np.maximum(0.5 * (n @ v_own + n @ v_j - c), n @ v_j - c), f"neighbour {s.drone_id}")
         for s in silent:
             q, v_q = silent_state(s, obs.t, env.silent_coast_s, env.brake_accel)
-            grown = env.silent_growth * max(obs.t - s.t, 0.0)
+            grown = min(env.silent_growth * max(obs.t - s.t, 0.0), env.silent_max_growth)
             n, h = _away(p[:2], q[None], env.min_separation + grown)
             add(n, n @ v_q - speed(n, h, v_q), f"silent {s.drone_id}")
         pts = np.asarray(obs.obstacle_points, dtype=float).reshape(-1, 2)
