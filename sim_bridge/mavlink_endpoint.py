@@ -18,6 +18,11 @@ setpoints (`setpoint_decode`), the parameter and mission protocols (`param_proto
 `mission_protocol`), TIMESYNC, the telemetry streams (`telemetry`) with
 SET_MESSAGE_INTERVAL / REQUEST_MESSAGE, and every vehicle event as STATUSTEXT.
 `cut_link` models a radio outage: nothing in or out for a while.
+
+With a signing key (`companion.link.signing`, `swarm-sim --signing-key`) the vehicle signs
+what it sends and acts only on what is signed with the key: an unsigned or badly signed
+packet (a forged setpoint or command from anyone on the UDP port) is counted and dropped,
+and does not even make its sender the peer the vehicle answers.
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from companion.errors import UserError
 from companion.frames import GeoOrigin
-from companion.link import px4
+from companion.link import px4, signing
 from sim_bridge import mission_protocol, param_protocol, setpoint_decode
 from sim_bridge.lidar import Lidar
 from sim_bridge.telemetry import Telemetry
@@ -102,6 +107,7 @@ def severity_of(text: str) -> int:
     return next((sev for word, sev in _SEVERITY if word in text), MAV.MAV_SEVERITY_INFO)
 
 
+SIGNING_LINK_ID = 0  # the vehicle's one link (PX4 signs with its MAVLink instance's channel)
 BUNDLE_BYTES = 1200  # a bundle of stream messages is sent before it grows past this (within one Ethernet frame)
 
 
@@ -148,6 +154,7 @@ class VehicleEndpoint:
         boot_time: float,
         on_event: Callable[[str], None] | None = None,
         gcs_port: int | None = None,
+        signing_key: bytes | None = None,
     ) -> None:
         self.sysid = index + 1
         self.local = (HOST, base_port + px4.VEHICLE_PORT_OFFSET + index)
@@ -162,6 +169,10 @@ class VehicleEndpoint:
         self.stats: Counter[str] = Counter()
         self._sender = _Sender(self)
         self.tx = mavlink.MAVLink(self._sender, srcSystem=self.sysid, srcComponent=MAV.MAV_COMP_ID_AUTOPILOT1)
+        self._key = signing_key
+        self._streams_seen: dict = {}  # signing: the last timestamp per sender stream, kept over parser resets
+        if signing_key is not None:
+            signing.enable(self.tx, signing_key, SIGNING_LINK_ID)
         self.rx = self._parser()
         self.telemetry = Telemetry(self.tx, vehicle, geo, lidar, boot_time)
         self.param_server = param_protocol.ParamServer(self.tx, vehicle.params, self.stats, self.say)
@@ -176,6 +187,8 @@ class VehicleEndpoint:
     def _parser(self) -> mavlink.MAVLink:
         p = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=MAV.MAV_COMP_ID_AUTOPILOT1)
         p.robust_parsing = True
+        if self._key is not None:
+            signing.enable(p, self._key, SIGNING_LINK_ID, streams=self._streams_seen)
         return p
 
     # ---- socket --------------------------------------------------------------------------
@@ -242,6 +255,7 @@ class VehicleEndpoint:
 
     # ---- inbound ---------------------------------------------------------------------------
     def handle_datagram(self, data: bytes, addr: tuple[str, int], now: float) -> None:
+        self._keep_signing_time()
         try:
             msgs = self.rx.parse_buffer(data) or []
         except Exception:  # noqa: BLE001 - a parser bug must not take the simulator down
@@ -254,7 +268,7 @@ class VehicleEndpoint:
         for msg in msgs:
             kind = msg.get_type()
             if kind == "BAD_DATA":
-                self.stats["malformed"] += 1
+                self._drop(msg, addr)
                 continue
             if isinstance(msg, mavlink.MAVLink_unknown):  # an id outside common.xml (its CRC cannot be checked)
                 self.stats["unknown_id"] += 1
@@ -266,6 +280,23 @@ class VehicleEndpoint:
             except (ValueError, TypeError, OverflowError, ArithmeticError) as exc:
                 self.stats["bad_fields"] += 1
                 self._event(f"dropped {kind} with unusable fields ({exc.__class__.__name__})")
+
+    def _drop(self, msg: mavlink.MAVLink_message, addr: tuple[str, int]) -> None:
+        """Count a packet that did not parse or that signing rejected; the first rejection of each kind is logged."""
+        why = signing.rejection(msg)
+        self.stats[why or "malformed"] += 1
+        if why is not None and self.stats[why] == 1:
+            fix = (
+                "not signed with --signing-key (a forgery or another key)"
+                if why == "bad_signature"
+                else "signing is required"
+            )
+            self._event(f"dropped {signing.describe(msg)} at {addr[0]}:{addr[1]}: {fix}; further drops are counted")
+
+    def _keep_signing_time(self) -> None:
+        if self._key is not None:
+            signing.keep_time(self.tx)
+            signing.keep_time(self.rx)
 
     def _addressed(self, msg: mavlink.MAVLink_message, broadcast: bool) -> bool:
         """Meant for this autopilot (system id, or 0 where the protocol allows broadcast); counted if not."""
@@ -435,6 +466,7 @@ class VehicleEndpoint:
         message (a third of the sendto calls, and of the client's wake-ups).
         """
         self._update_link(now)
+        self._keep_signing_time()
         self._sender.bundle = []
         try:
             state = (self.vehicle.custom_mode, self.vehicle.armed)

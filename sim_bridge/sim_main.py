@@ -21,6 +21,7 @@ import sys
 from pydantic import ValidationError
 
 from companion.errors import UserError, run_cli
+from companion.link import signing
 from companion.link.px4 import OFFBOARD_PORT_BASE
 from companion.scenario import DEFAULT_SCENARIO, load_scenario
 from companion.settings import validation_message
@@ -74,6 +75,13 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
         default=[],
         metavar="I:START:DURATION",
         help="cut vehicle I's MAVLink link (0-based index) START s after start for DURATION s; repeatable",
+    )
+    p.add_argument(
+        "--signing-key",
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing: every vehicle signs with this 32-byte key (64 hex digits, or raw) and drops"
+        " (and counts) what is not signed with it (default: off)",
     )
     return p.parse_args(argv)
 
@@ -131,6 +139,10 @@ def _main(argv: list[str] | None = None) -> int:
         except ValidationError as exc:  # explicit start positions or custom slots for another count
             raise UserError(validation_message(f"--vehicles {n} with {a.scenario}", exc)) from None
 
+    try:
+        key = signing.read_key(a.signing_key) if a.signing_key is not None else None
+    except signing.SigningKeyError as exc:
+        raise UserError(f"--signing-key: {exc}") from None
     sim = Simulator(
         scenario,
         a.base_port,
@@ -139,6 +151,7 @@ def _main(argv: list[str] | None = None) -> int:
         gcs_port=a.gcs_port,
         personality=PERSONALITIES[a.autopilot],
         param_values=_param_values(a.param),
+        signing_key=key,
     )
     for cut in cuts:
         sim.cut_link(*cut)

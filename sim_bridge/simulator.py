@@ -65,9 +65,11 @@ class Simulator:
         gcs_port: int | None = None,
         personality: Personality = PX4,
         param_values: Mapping[str, float] | None = None,
+        signing_key: bytes | None = None,
     ) -> None:
         """`personality`: which autopilot each vehicle is; `param_values`: parameters set before boot
-        (e.g. SIM_BOOT_TIME), by MAVLink name; a refused one raises UserError."""
+        (e.g. SIM_BOOT_TIME), by MAVLink name; a refused one raises UserError; `signing_key`: every
+        vehicle signs with it and acts only on what is signed with it (MAVLink 2 signing)."""
         self.scenario = scenario
         self.base_port = base_port
         self._truth_path = truth_log
@@ -87,7 +89,8 @@ class Simulator:
             v = Vehicle(
                 start, _params(personality, param_values or {}), heading, personality=personality, boot_time=boot
             )
-            ep = VehicleEndpoint(i, v, lidar, geo, base_port, boot, on_event=self._say_for(i + 1), gcs_port=gcs_port)
+            ep = VehicleEndpoint(i, v, lidar, geo, base_port, boot, on_event=self._say_for(i + 1), gcs_port=gcs_port,
+                                 signing_key=signing_key)  # fmt: skip
             ep.local = (ep.local[0], base_port + local_port_offset(n) + i)  # bound in open()
             v.on_event = ep.vehicle_event  # vehicle events: the log and a STATUSTEXT to the client
             self.vehicles.append(v)

@@ -1,9 +1,14 @@
-"""The swarm's Zenoh router as a real separate process for tests, as a team runs it."""
+"""The swarm's Zenoh router as a real separate process for tests, as a team runs it, and bare clients of it."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
+
+import zenoh
+
+from companion.bus.zenoh_bus import build_config
 
 
 def start_router(*args: str) -> subprocess.Popen:
@@ -33,3 +38,9 @@ def stop_router(proc: subprocess.Popen, timeout: float = 10.0) -> int:
         proc.kill()
         proc.wait()
         raise
+
+
+def raw_client(endpoint: str, tls: tuple[Path, Path | None, Path | None] | None = None) -> zenoh.Session:
+    """A bare Zenoh client (no SwarmBus checks) that can put anything on any key; `tls` (CA, certificate, key)."""
+    files = None if tls is None else tuple(None if p is None else str(p) for p in tls)
+    return zenoh.open(build_config([], [endpoint], mode="client", tls=files))  # type: ignore[arg-type]

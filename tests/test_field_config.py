@@ -155,6 +155,11 @@ def tls(d: dict, tmp: Path, missing: str | None = None, keys=("root_ca", "cert",
     return d
 
 
+def with_file(d: dict, path: Path, text: str) -> dict:
+    path.write_text(text)
+    return d
+
+
 def regular_file(d: dict, tmp: Path) -> dict:
     (tmp / "ttyFAKE").write_text("")
     return setk(setk(d, "autopilot.url", str(tmp / "ttyFAKE")), "autopilot.baud", 921600)
@@ -186,6 +191,13 @@ MISTAKES = [
     ("serial without baud", lambda d, t: setk(d, "autopilot.url", "/dev/null"), "autopilot.baud", ["required"]),
     ("baud without serial", lambda d, t: setk(d, "autopilot.baud", 57600), "autopilot.baud", ["only used"]),
     ("bad dialect", lambda d, t: setk(d, "autopilot.dialect", "betaflight"), "autopilot.dialect", ["'ardupilot'"]),
+    ("signing key missing", lambda d, t: setk(d, "autopilot.signing_key", "nowhere.key"), "autopilot.signing_key",
+     ["cannot read", "nowhere.key"]),
+    ("signing key short", lambda d, t: with_file(setk(d, "autopilot.signing_key", "short.key"), t / "short.key",
+                                                 "00ff" * 8 + "\n"),
+     "autopilot.signing_key", ["holds 32 hex digits: a key is 64 hex digits", "secrets.token_hex(32)"]),
+    ("signing with mavsdk", lambda d, t: setk(setk(d, "autopilot.signing_key", "any.key"), "autopilot.backend", "mavsdk"),
+     "autopilot.signing_key", ["mavsdk backend cannot sign", "backend = 'pymavlink'"]),
     ("client mode without connect",
      lambda d, t: setk(setk(setk(d, "zenoh.mode", "client"), "zenoh.connect", []), "zenoh.listen", []),
      "zenoh.connect", ["client mode"]),

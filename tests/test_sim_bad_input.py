@@ -80,6 +80,7 @@ def test_port_in_use():
         (("--cut-link", "0:-1:3"), "START >= 0"),
         (("--cut-link", "0:1:0", "--cut-link", "0:1:1"), "DURATION > 0"),
         (("--gcs-port", "80"), "--gcs-port 80"),
+        (("--signing-key", "/nonexistent/mavlink.key"), "--signing-key: cannot read /nonexistent/mavlink.key"),
     ],
     ids=[
         "zero-vehicles",
@@ -91,6 +92,7 @@ def test_port_in_use():
         "cut-start",
         "cut-zero",
         "gcs-port",
+        "signing-key",
     ],
 )
 def test_bad_flags(args, needle):

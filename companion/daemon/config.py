@@ -7,10 +7,10 @@ keys as in scenario files. Every mistake is one line naming the key:
 
 Two levels of checks:
 - the schema (`CompanionConfig`): types, ranges, forms, cross-checks between keys;
-- the host (`check_host`, run by `load_config`): the serial device, the TLS files and the
-  virtual obstacle file exist and are usable on this computer.
+- the host (`check_host`, run by `load_config`): the serial device, the signing key, the TLS
+  files and the virtual obstacle file exist and are usable on this computer.
 
-Relative file paths (`zenoh.tls.*`, `zenoh.config_file`, `obstacles.virtual_file`) are
+Relative file paths (`autopilot.signing_key`, `zenoh.tls.*`, `zenoh.config_file`, `obstacles.virtual_file`) are
 relative to the config file; `log.dir` is relative to the working directory.
 """
 
@@ -53,6 +53,10 @@ class AutopilotSection(Strict):
     dialect: Literal["px4", "ardupilot"] = "px4"
     backend: Literal["pymavlink", "mavsdk"] = "pymavlink"
     heartbeat_timeout_s: float = Field(default=3.0, gt=0.0, le=60.0)
+    signing_key: ConfigPath | None = Field(
+        default=None,
+        description="MAVLink 2 signing: a file with the 32-byte secret the autopilot has (64 hex digits, or raw)",
+    )
 
     @field_validator("url")
     @classmethod
@@ -81,6 +85,11 @@ class AutopilotSection(Strict):
             raise KeyProblem("baud", f"required with the serial autopilot.url {self.url!r} (e.g. 921600, 57600)")
         if not self.is_serial and self.baud is not None:
             raise KeyProblem("baud", f"only used with a serial autopilot.url, not {self.url!r} (remove it)")
+        if self.signing_key is not None and self.backend == "mavsdk":
+            raise KeyProblem(
+                "signing_key",
+                "the mavsdk backend cannot sign (mavsdk_server takes no key): use backend = 'pymavlink', or remove it",
+            )
         return self
 
     @property
@@ -437,6 +446,13 @@ def check_host(cfg: CompanionConfig) -> None:
             raise UserError(
                 f"{cfg.source}: autopilot.url: no permission to open {ap.url} (add the user to the dialout group)"
             )
+    if ap.signing_key is not None:
+        from companion.link.signing import SigningKeyError, read_key  # pymavlink only when signing
+
+        try:
+            read_key(ap.signing_key)
+        except SigningKeyError as exc:
+            raise UserError(f"{cfg.source}: autopilot.signing_key: {exc}") from None
     tls = cfg.zenoh.tls
     if tls is not None:
         for key in ("root_ca", "cert", "key"):

@@ -95,7 +95,9 @@ class Companion:
         self.log = FlightLog(cfg.log.dir, cfg.drone_id)
         ap = cfg.autopilot
         tlog = cfg.log.dir / f"drone-{cfg.drone_id}.tlog" if cfg.log.tlog else None
-        self.link = open_link(ap.url, ap.dialect, ap.backend, cfg.drone_id + 1, baud=ap.baud, tlog=tlog)
+        self.link = open_link(
+            ap.url, ap.dialect, ap.backend, cfg.drone_id + 1, baud=ap.baud, tlog=tlog, signing_key=ap.signing_key
+        )
         self.dialect = self.link.dialect
         try:  # an open Zenoh session keeps the process from exiting: close what was opened if a later part fails
             self.bus = SwarmBus(

@@ -4,6 +4,10 @@ One reader thread keeps a `Telemetry` snapshot fresh and routes COMMAND_ACKs; on
 heartbeat thread announces this companion (MAV_TYPE_ONBOARD_CONTROLLER, component 191)
 at 1 Hz. Everything the daemon sends goes through the small methods below, in ENU,
 converted to NED here and nowhere else.
+
+With a signing key (MAVLink 2 signing, `companion.link.signing`) everything sent is signed
+and what the autopilot sends unsigned or badly signed is dropped and counted; the first
+drop of each kind is also said on stderr, since a wrong key otherwise looks like a dead link.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -23,6 +28,7 @@ from pymavlink import mavutil  # noqa: E402
 
 from companion.errors import UserError  # noqa: E402
 from companion.frames import enu_to_ned, heading_ned  # noqa: E402
+from companion.link import signing  # noqa: E402
 from companion.link.dialect import Dialect  # noqa: E402
 from companion.link.telemetry import Telemetry  # noqa: E402
 from companion.link.tlog import TlogWriter  # noqa: E402
@@ -31,6 +37,7 @@ mav = mavutil.mavlink
 
 COMMAND_RETRIES = 3  # as MAVSDK: 3 tries, 0.5 s apart
 COMMAND_TIMEOUT_S = 0.5
+SIGNING_LINK_ID = 1  # not 0: pymavlink would adopt the autopilot's link id on a 0
 
 
 @dataclass(frozen=True)
@@ -49,7 +56,7 @@ class CommandResult:
 
 
 class MavlinkLink:
-    """A connection to one autopilot speaking `dialect`, e.g. url 'udpin:0.0.0.0:14540'."""
+    """A connection to one autopilot speaking `dialect`, e.g. url 'udpin:0.0.0.0:14540'; `signing_key`: 32 bytes."""
 
     def __init__(
         self,
@@ -59,6 +66,7 @@ class MavlinkLink:
         source_component: int = mav.MAV_COMP_ID_ONBOARD_COMPUTER,
         baud: int | None = None,
         tlog: Path | None = None,
+        signing_key: bytes | None = None,
     ):
         self.dialect = dialect
         try:
@@ -74,6 +82,9 @@ class MavlinkLink:
                 f"autopilot.url {url!r}: cannot open ({exc.strerror or exc}); is the port in use?"
             ) from None
         self._conn.mav.robust_parsing = True
+        self.signed = signing_key is not None
+        if signing_key is not None:
+            signing.enable(self._conn.mav, signing_key, SIGNING_LINK_ID)
         self._tlog = TlogWriter(tlog) if tlog is not None else None
         if self._tlog is not None:
             self._conn.mav.set_send_callback(lambda msg: self._tlog.record(bytes(msg.get_msgbuf())))
@@ -104,8 +115,7 @@ class MavlinkLink:
     def _handle(self, msg) -> None:
         kind = msg.get_type()
         if kind == "BAD_DATA":
-            with self._state_lock:
-                self._telemetry.malformed += 1
+            self._drop(msg)
             return
         if self._tlog is not None:
             self._tlog.record(bytes(msg.get_msgbuf()))
@@ -146,6 +156,25 @@ class MavlinkLink:
                 self._acks[msg.command] = msg.result
                 self._ack_cond.notify_all()
 
+    def _drop(self, msg) -> None:
+        """Count a packet that did not parse, or that signing rejected (the first of each kind also said)."""
+        why = signing.rejection(msg)
+        with self._state_lock:
+            t = self._telemetry
+            if why is None:
+                t.malformed += 1
+                return
+            setattr(t, why, getattr(t, why) + 1)
+            first = getattr(t, why) == 1
+        if first:
+            fix = (
+                "it is not signed with autopilot.signing_key (another key, or a forgery)"
+                if why == "bad_signature"
+                else "autopilot.signing_key is set, so the autopilot must sign with the same key"
+            )
+            print(f"autopilot link: dropped {signing.describe(msg)}: {fix}; every such message is dropped and counted",
+                  file=sys.stderr, flush=True)  # fmt: skip
+
     def telemetry(self) -> Telemetry:
         """A consistent copy of the latest telemetry."""
         with self._state_lock:
@@ -154,6 +183,8 @@ class MavlinkLink:
     # --- sending ---------------------------------------------------------------------
     def _send(self, fn_name: str, *args) -> None:
         with self._send_lock:
+            if self.signed:
+                signing.keep_time(self._conn.mav)
             try:
                 getattr(self._conn.mav, fn_name)(*args)
             except OSError:
