@@ -6,39 +6,30 @@ from __future__ import annotations
 import re
 import secrets
 import socket
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 import pytest
+import tomli_w
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.frames import GeoOrigin
+from companion.flight_records import read_flight_log
 from companion.link import px4, signing
 from companion.link.mavlink_link import MavlinkLink
+from companion.scenario import SCENARIO_DIR, load_scenario
+from sim_bridge.sil.launcher import SilOptions, companion_config
 from sim_bridge.simulator import local_port_offset
+from tests.procs import start_companion, stop
 from tests.sim_helpers import start_sim, stop_sim
 
-FLY_BASE, KEYS_BASE = 43540, 43560  # this file owns 43540..43609 (companion ports and the vehicles' base + 40 + i)
-ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
-SCENARIO = """
-name = "signing"
-[origin]
-lat_deg = 47.397742
-lon_deg = 8.545594
-alt_m = 488.0
-[mission]
-direction = [1.0, 0.0]
-speed = 1.0
-altitude = 5.0
-goal_line = 30.0
-[swarm]
-drones = 2
-start_positions = [[0.0, 0.0], [0.0, 4.0]]
-"""
+FLY_BASE, KEYS_BASE, ZENOH_PORT = 43540, 43560, 43650  # this file owns 43540..43659 (vehicles bind base + 40 + i)
+OPEN_FIELD = SCENARIO_DIR / "open-field.toml"
+WEST_AND_DOWN = (0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x09C7, 0, 0, 0, 0.0, -2.0, 2.0, 0, 0, 0, 0.0, 0.0)
 FORCE_DISARM = (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.0, 21196.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-PX4_LAND_MODE = 4 << 16 | 6 << 24
+LANDED = (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 1, 4 << 16 | 6 << 24, mavlink.MAV_STATE_STANDBY, 3)
 
 
 def _key_file(path: Path) -> Path:
@@ -89,90 +80,98 @@ def _sim_counts(log: str) -> dict[str, int]:
     return {name: int(n) for name, n in (item.rsplit(" ", 1) for item in m[1].split(", "))}
 
 
-@pytest.mark.timeout(60)
-def test_a_signed_link_flies_and_forged_packets_do_nothing(tmp_path: Path) -> None:
+def _phases(log: Path) -> list[str]:
+    return [r["phase"] for r in read_flight_log(log) if r["kind"] == "phase"]
+
+
+@pytest.mark.timeout(90)
+def test_a_signed_companion_flies_while_forged_packets_do_nothing(tmp_path: Path) -> None:
+    """The daemon with autopilot.signing_key arms, takes off and enters offboard; meanwhile unsigned setpoints
+    and badly signed forced disarms go to the vehicle, and an unsigned 'disarmed, in Land' heartbeat to the
+    companion (which, believed, would make it hand the vehicle over as overridden)."""
     key_file = _key_file(tmp_path / "mavlink.key")
-    (tmp_path / "signing.toml").write_text(SCENARIO)
-    sim = start_sim(tmp_path, tmp_path / "signing.toml", 2, FLY_BASE, "--signing-key", str(key_file))
-    vehicle_port = FLY_BASE + local_port_offset(2)  # vehicle 1's
-    link = MavlinkLink(f"udpin:127.0.0.1:{FLY_BASE}", 1, px4.DIALECT, signing_key=signing.read_key(key_file))
+    opt = SilOptions(load_scenario(OPEN_FIELD).with_drones(1), OPEN_FIELD, "erc", tmp_path,
+                     mavlink_base_port=FLY_BASE, zenoh_base_port=ZENOH_PORT)  # fmt: skip
+    sim = start_sim(tmp_path, OPEN_FIELD, 1, FLY_BASE, "--signing-key", str(key_file))
+    cfg = companion_config(opt, 0, autostart=True)
+    cfg["autopilot"]["signing_key"] = str(key_file)
+    cfg["mission"]["altitude"] = 2.0  # a shorter climb
+    companion = start_companion(cfg, tmp_path / "drone-0.toml")
+    log = tmp_path / "logs" / "drone-0-flight.jsonl"
+    vehicle_port = FLY_BASE + local_port_offset(1)
     unsigned, wrong_key = Forger(), Forger(secrets.token_bytes(32))
     spoofer = Forger(component=mavlink.MAV_COMP_ID_AUTOPILOT1)  # plays the autopilot to the companion
     try:
-        _wait("a verified position from the signed vehicle", lambda: link.telemetry().has_position)
-        start = link.telemetry().position_enu(ORIGIN)
-        west_and_down = (0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x09C7, 0, 0, 0, 0.0, -2.0, 2.0, 0, 0, 0, 0.0, 0.0)
-
-        def stream(seconds: float) -> None:
-            """20 Hz: the companion asks for east and up; the forgers for west and down, and a forced disarm."""
-            for _ in range(round(seconds * 20)):
-                link.send_velocity(np.array([1.0, 0.0, 1.0]), 0.0)
-                unsigned.send(mavlink.MAVLink_set_position_target_local_ned_message(*west_and_down), vehicle_port)
-                wrong_key.send(mavlink.MAVLink_command_long_message(1, 1, *FORCE_DISARM), vehicle_port)
-                time.sleep(0.05)
-
-        stream(1.0)
-        assert link.set_mode("offboard").accepted
-        assert link.arm().accepted
-        stream(3.0)
-        tel = link.telemetry()
-        moved = tel.position_enu(ORIGIN) - start
-        assert tel.armed and px4.DIALECT.mode_name(tel.custom_mode) == "offboard", tel
-        assert moved[0] > 1.0 and moved[2] > 1.0, f"the signed setpoints were not flown: moved {moved}"
-        assert unsigned.answers() == 0 and wrong_key.answers() == 0  # no ACK, no telemetry: not even made the peer
-
-        # the other way: forged autopilot messages to the companion (disarmed, in Land) change nothing
-        landed = (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 1, PX4_LAND_MODE, mavlink.MAV_STATE_STANDBY)
-        for _ in range(5):
-            spoofer.send(mavlink.MAVLink_heartbeat_message(*landed, 3), FLY_BASE)
-            link.send_velocity(np.array([1.0, 0.0, 0.0]), 0.0)
+        phases: list[str] = []
+        rounds, mission_at, end = 0, None, time.monotonic() + 45.0
+        while mission_at is None or rounds < mission_at + 10:  # up to offboard, then half a second more
+            assert time.monotonic() < end and companion.poll() is None, (phases, companion.poll())
+            unsigned.send(mavlink.MAVLink_set_position_target_local_ned_message(*WEST_AND_DOWN), vehicle_port)
+            wrong_key.send(mavlink.MAVLink_command_long_message(1, 1, *FORCE_DISARM), vehicle_port)
+            if phases and rounds % 10 == 0:  # once the companion listens: 2 Hz
+                spoofer.send(mavlink.MAVLink_heartbeat_message(*LANDED), FLY_BASE)
             time.sleep(0.05)
-        _wait("the autopilot's next messages", lambda: link.telemetry().global_at > time.monotonic() - 0.1)
-        tel = link.telemetry()
-        assert tel.armed and px4.DIALECT.mode_name(tel.custom_mode) == "offboard", tel
-        assert (tel.unsigned, tel.bad_signature, tel.malformed) == (5, 0, 0)
+            rounds += 1
+            if mission_at is None and rounds % 10 == 0:
+                phases = _phases(log)
+                mission_at = rounds if "mission" in phases else None
+        assert unsigned.answers() == 0 and wrong_key.answers() == 0  # no ACK, no telemetry: not even made the peer
     finally:
-        link.close()
+        stop(companion)
+        stop_sim(sim)
         for f in (unsigned, wrong_key, spoofer):
             f.close()
-        stop_sim(sim)
-    log = (tmp_path / "sim-stderr.log").read_text()
-    counts = _sim_counts(log)
+    records = read_flight_log(log)
+    phases = [r["phase"] for r in records if r["kind"] == "phase"]
+    assert phases[:6] == ["wait_healthy", "arming", "taking_off", "priming", "entering_offboard", "mission"], phases
+    assert records[-1]["kind"] == "shutdown"
+    assert records[-1]["link"] == {"malformed": 0, "unsigned": spoofer.sent, "bad_signature": 0}, records[-1]
+    sim_log = (tmp_path / "sim-stderr.log").read_text()
+    counts = _sim_counts(sim_log)
     assert counts["unsigned"] == unsigned.sent and counts["bad_signature"] == wrong_key.sent, counts
-    assert "dropped an unsigned SET_POSITION_TARGET_LOCAL_NED from system 1 at 127.0.0.1:" in log
-    assert "dropped a badly signed COMMAND_LONG from system 1" in log
-    assert "disarmed" not in log
+    assert "dropped an unsigned SET_POSITION_TARGET_LOCAL_NED from system 1 at 127.0.0.1:" in sim_log
+    assert "dropped a badly signed COMMAND_LONG from system 1" in sim_log
+    assert "disarmed" not in sim_log
 
 
 @pytest.mark.timeout(60)
-def test_a_wrong_key_or_no_key_does_not_connect(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_wrong_key_or_no_key_does_not_connect(tmp_path: Path) -> None:
+    """Vehicle 1's companion (the daemon) has another key: it never connects and says why, once; vehicle 2's
+    link has no key: it hears the signed vehicle (pymavlink without a key reads signed packets) but is not heard."""
     key_file = _key_file(tmp_path / "mavlink.key")
-    (tmp_path / "signing.toml").write_text(SCENARIO)
-    sim = start_sim(tmp_path, tmp_path / "signing.toml", 2, KEYS_BASE, "--signing-key", str(key_file))
-    wrong = MavlinkLink(f"udpin:127.0.0.1:{KEYS_BASE}", 1, px4.DIALECT, signing_key=secrets.token_bytes(32))
-    unsigned = MavlinkLink(f"udpin:127.0.0.1:{KEYS_BASE + 1}", 2, px4.DIALECT)  # no key: hears, is not heard
+    scenario = load_scenario(OPEN_FIELD).with_drones(2)
+    opt = SilOptions(scenario, OPEN_FIELD, "erc", tmp_path, mavlink_base_port=KEYS_BASE, zenoh_base_port=ZENOH_PORT)
+    sim = start_sim(tmp_path, OPEN_FIELD, 2, KEYS_BASE, "--signing-key", str(key_file))
+    cfg = companion_config(opt, 0, autostart=True)
+    cfg["autopilot"]["signing_key"] = str(_key_file(tmp_path / "another.key"))
+    cfg["zenoh"]["connect"] = []
+    (tmp_path / "drone-0.toml").write_text(tomli_w.dumps(cfg))
+    wrong = subprocess.Popen([sys.executable, "-m", "companion.daemon.main", "--config", str(tmp_path / "drone-0.toml"),
+                              "--duration", "2.5"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    unsigned = MavlinkLink(f"udpin:127.0.0.1:{KEYS_BASE + 1}", 2, px4.DIALECT)
     try:
         _wait("vehicle 2's telemetry on the link without a key", lambda: unsigned.telemetry().has_position)
         assert unsigned.arm().result is None  # the vehicle dropped every try: no COMMAND_ACK
-        tel = wrong.telemetry()
-        assert wrong.target_system == 0 and tel.heartbeat_at == -np.inf and not tel.has_position
-        assert tel.bad_signature > 20 and tel.unsigned == 0, tel
         assert not unsigned.telemetry().armed
+        out, err = wrong.communicate(timeout=30)
     finally:
-        wrong.close()
         unsigned.close()
+        stop(wrong)
         stop_sim(sim)
-    said = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("autopilot link: ")]
-    assert len(said) == 1, said  # once, not once per message
-    assert (
-        "dropped a badly signed" in said[0] and "from system 1: it is not signed with autopilot.signing_key" in said[0]
-    )
-    log = (tmp_path / "sim-stderr.log").read_text()
-    assert "vehicle 1: dropped a badly signed HEARTBEAT from system 1" in log
-    assert "vehicle 2: dropped an unsigned" in log
-    counts = _sim_counts(log)
-    assert counts["unsigned"] >= 3 and counts["bad_signature"] >= 1, counts  # 3 arm tries and heartbeats
-    assert "armed" not in log
+    assert wrong.returncode == 0 and out == "", out  # no phase change: it stayed connecting
+    said = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(said) == 1, err  # once, not once per message
+    assert said[0].startswith("autopilot link: dropped a badly signed ") and "from system 1: it is not signed with" \
+        " autopilot.signing_key (another key, or a forgery)" in said[0], said[0]  # fmt: skip
+    records = read_flight_log(tmp_path / "logs" / "drone-0-flight.jsonl")
+    assert [r["kind"] for r in records if r["kind"] != "tick"] == ["shutdown"]
+    assert records[-1]["phase"] == "connecting" and records[-1]["link"]["bad_signature"] > 50, records[-1]
+    sim_log = (tmp_path / "sim-stderr.log").read_text()
+    assert "vehicle 1: dropped a badly signed HEARTBEAT from system 1" in sim_log
+    assert "vehicle 2: dropped an unsigned" in sim_log
+    counts = _sim_counts(sim_log)
+    assert counts["unsigned"] >= 3 and counts["bad_signature"] >= 1, counts  # 3 arm tries; heartbeats
+    assert "armed" not in sim_log
 
 
 def _heartbeat() -> mavlink.MAVLink_heartbeat_message:

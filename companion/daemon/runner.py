@@ -494,8 +494,10 @@ class Companion:
         if self.phase in STREAMING:
             result = self.link.set_mode(self.dialect.hold_mode)
             self.log.write("command", what="hold on shutdown", result=result.describe())
+        tel = self.link.telemetry()
+        link = {"malformed": tel.malformed, "unsigned": tel.unsigned, "bad_signature": tel.bad_signature}
         self.log.write(
-            "shutdown", phase=self.phase.value, deadline_misses=self.deadline_misses, bus=self.bus.counters()
+            "shutdown", phase=self.phase.value, deadline_misses=self.deadline_misses, bus=self.bus.counters(), link=link
         )
         self._commands.shutdown(wait=False, cancel_futures=True)
         self.control.close()
