@@ -13,16 +13,16 @@ not depend on an environment variable. Each datagram is parsed on its own: malfo
 bytes, truncated packets and messages for other systems are counted and dropped, and a
 message whose fields are unusable is counted, never raised.
 
+With a signing key (`companion.link.signing`, `swarm-sim --signing-key`) the vehicle signs
+what it sends and acts only on what is signed with the key: an unsigned or badly signed
+packet (a forged setpoint or command from anyone on the UDP port) is counted and dropped,
+and does not even make its sender the peer the vehicle answers.
+
 Served: COMMAND_LONG / COMMAND_INT (one decoding path) with COMMAND_ACK, offboard
 setpoints (`setpoint_decode`), the parameter and mission protocols (`param_protocol`,
 `mission_protocol`), TIMESYNC, the telemetry streams (`telemetry`) with
 SET_MESSAGE_INTERVAL / REQUEST_MESSAGE, and every vehicle event as STATUSTEXT.
 `cut_link` models a radio outage: nothing in or out for a while.
-
-With a signing key (`companion.link.signing`, `swarm-sim --signing-key`) the vehicle signs
-what it sends and acts only on what is signed with the key: an unsigned or badly signed
-packet (a forged setpoint or command from anyone on the UDP port) is counted and dropped,
-and does not even make its sender the peer the vehicle answers.
 """
 
 from __future__ import annotations

@@ -34,9 +34,9 @@ class Telemetry:
     battery_pct: float | None = None  # remaining charge, from BATTERY_STATUS / SYS_STATUS (None: unknown)
     obstacle_at: float = -math.inf
     obstacle: object | None = None  # the last OBSTACLE_DISTANCE message
-    malformed: int = 0  # bytes from the autopilot that did not parse
     unsigned: int = 0  # signing on: messages dropped for carrying no signature
     bad_signature: int = 0  # signing on: messages dropped for a signature not made with our key (or replayed)
+    malformed: int = 0  # bytes from the autopilot that did not parse
 
     @property
     def has_position(self) -> bool:
