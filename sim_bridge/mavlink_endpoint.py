@@ -48,6 +48,7 @@ MAV = mavlink
 HOST = "127.0.0.1"
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force (arm/disarm in any state)
 STATUSTEXT_LEN = 50  # characters per STATUSTEXT; longer texts go out in chunks
+SIGNING_LINK_ID = 0  # the vehicle's one link (PX4 signs with its MAVLink instance's channel)
 # MAV_CMD_INJECT_FAILURE param1 -> the vehicle's failure unit
 FAILURE_UNITS = {
     MAV.FAILURE_UNIT_SENSOR_GPS: "gps",
@@ -107,7 +108,6 @@ def severity_of(text: str) -> int:
     return next((sev for word, sev in _SEVERITY if word in text), MAV.MAV_SEVERITY_INFO)
 
 
-SIGNING_LINK_ID = 0  # the vehicle's one link (PX4 signs with its MAVLink instance's channel)
 BUNDLE_BYTES = 1200  # a bundle of stream messages is sent before it grows past this (within one Ethernet frame)
 
 
