@@ -197,6 +197,20 @@ def test_a_forgery_stamped_in_the_future_does_not_lock_out_the_real_sender() -> 
     assert [signing.rejection(m) for m in receiver.parse_buffer(packet)] == ["bad_signature"]  # a replay
 
 
+def test_only_radio_status_passes_unsigned() -> None:
+    """The spec's one exception: a telemetry radio injects RADIO_STATUS and cannot sign it."""
+    radio = mavlink.MAVLink(None, 51, 68)  # a SiK radio's ids
+    receiver = mavlink.MAVLink(None, 2, 1)
+    receiver.robust_parsing = True
+    signing.enable(receiver, secrets.token_bytes(32), 0)
+    status = mavlink.MAVLink_radio_status_message(180, 170, 90, 40, 35, 0, 0)
+    got = receiver.parse_buffer(status.pack(radio) + _heartbeat().pack(radio))
+    assert [m.get_type() for m in got] == ["RADIO_STATUS", "BAD_DATA"]
+    assert (
+        signing.rejection(got[1]) == "unsigned" and signing.describe(got[1]) == "an unsigned HEARTBEAT from system 51"
+    )
+
+
 def test_a_key_file_is_64_hex_digits_or_32_raw_bytes(tmp_path: Path) -> None:
     key = secrets.token_bytes(32)
     (tmp_path / "hex").write_text(f"  {key.hex().upper()}\n")
