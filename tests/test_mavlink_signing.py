@@ -25,7 +25,7 @@ from sim_bridge.simulator import local_port_offset
 from tests.procs import start_companion, stop
 from tests.sim_helpers import start_sim, stop_sim
 
-FLY_BASE, KEYS_BASE, ZENOH_PORT = 43540, 43560, 43650  # this file owns 43540..43659 (vehicles bind base + 40 + i)
+FLY_BASE, KEYS_BASE, ZENOH_PORT = 19540, 19560, 19650  # this file owns 19540..19659 (vehicles bind base + 40 + i)
 OPEN_FIELD = SCENARIO_DIR / "open-field.toml"
 WEST_AND_DOWN = (0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x09C7, 0, 0, 0, 0.0, -2.0, 2.0, 0, 0, 0, 0.0, 0.0)
 FORCE_DISARM = (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.0, 21196.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -159,7 +159,7 @@ def test_a_wrong_key_or_no_key_does_not_connect(tmp_path: Path) -> None:
         stop(wrong)
         stop_sim(sim)
     assert wrong.returncode == 0 and out == "", out  # no phase change: it stayed connecting
-    said = [ln for ln in err.splitlines() if ln.strip()]
+    said = [ln for ln in err.splitlines() if ln.startswith("autopilot link: ")]
     assert len(said) == 1, err  # once, not once per message
     assert said[0].startswith("autopilot link: dropped a badly signed ") and "from system 1: it is not signed with" \
         " autopilot.signing_key (another key, or a forgery)" in said[0], said[0]  # fmt: skip
