@@ -114,7 +114,9 @@ class Companion:
         self.log = FlightLog(cfg.log.dir, cfg.drone_id)
         ap = cfg.autopilot
         tlog = cfg.log.dir / f"drone-{cfg.drone_id}.tlog" if cfg.log.tlog else None
-        self.link = open_link(ap.url, ap.dialect, ap.backend, cfg.drone_id + 1, baud=ap.baud, tlog=tlog)
+        self.link = open_link(
+            ap.url, ap.dialect, ap.backend, cfg.drone_id + 1, baud=ap.baud, tlog=tlog, signing_key=ap.signing_key
+        )
         self.dialect = self.link.dialect
         try:  # an open Zenoh session keeps the process from exiting: close what was opened if a later part fails
             self.bus = SwarmBus(
@@ -528,8 +530,10 @@ class Companion:
         if self.phase in STREAMING:
             result = self.link.set_mode(self.dialect.hold_mode)
             self.log.write("command", what="hold on shutdown", result=result.describe())
+        tel = self.link.telemetry()
+        link = {"malformed": tel.malformed, "unsigned": tel.unsigned, "bad_signature": tel.bad_signature}
         self.log.write(
-            "shutdown", phase=self.phase.value, deadline_misses=self.deadline_misses, bus=self.bus.counters()
+            "shutdown", phase=self.phase.value, deadline_misses=self.deadline_misses, bus=self.bus.counters(), link=link
         )
         self._commands.shutdown(wait=False, cancel_futures=True)
         self.control.close()
