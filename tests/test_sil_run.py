@@ -72,7 +72,7 @@ def test_a_blind_controller_is_kept_from_collisions_by_the_safety_filter(tmp_pat
     out = tmp_path / "run"
     proc = subprocess.run(
         [sys.executable, "-m", "sim_bridge.sil.cli", "run", "--out", str(out), "--controller", "straight",
-         "--mavlink-base-port", "19540", "--zenoh-base-port", "19447"],
+         "--mavlink-base-port", "18540", "--zenoh-base-port", "18447"],
         capture_output=True, text=True, timeout=280,
     )  # fmt: skip
     metrics = json.loads((out / "metrics.json").read_text())
