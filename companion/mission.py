@@ -7,21 +7,25 @@ field configuration, so they are declared once here.
 from __future__ import annotations
 
 import math
-from typing import Literal
+import sys
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import Field, field_validator, model_validator
 
 from companion.settings import Strict
 
-Vec2 = tuple[float, float]
+# A coordinate past 1000 km is a typo (and squares of larger ones overflow where distances are compared).
+MAX_COORDINATE = 1e6
+Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE, le=MAX_COORDINATE)]
+Vec2 = tuple[Coordinate, Coordinate]
 
 
 class MissionSpec(Strict):
     direction: Vec2 = Field(description="u_ref, ENU (x east, y north); normalised on load")
     speed: float = Field(gt=0.0, le=15.0, description="v_ref, m/s")
     altitude: float = Field(gt=0.5, le=120.0, description="flight altitude above the swarm origin, m")
-    goal_line: float = Field(description="done when <p, u_ref> >= goal_line, m")
+    goal_line: Coordinate = Field(description="done when <p, u_ref> >= goal_line, m")
     timeout_s: float = Field(default=240.0, gt=0.0, description="give up after this long in the SIL")
 
     @field_validator("direction")
@@ -30,6 +34,8 @@ class MissionSpec(Strict):
         n = math.hypot(*v)
         if not math.isfinite(n) or n < 1e-9:
             raise ValueError("must be a non-zero [x, y] vector")
+        if abs(n - 1.0) <= 4.0 * sys.float_info.epsilon:
+            return v  # already unit: dividing again could move the last digit (a saved config must load the same)
         return (v[0] / n, v[1] / n)
 
     @property

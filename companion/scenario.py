@@ -34,7 +34,7 @@ class SwarmSpec(Strict):
     drones: int = Field(default=5, ge=1, le=64)
     start_center: Vec2 = (0.0, 0.0)
     start_spread: float = Field(default=1.5, ge=0.0, le=1000.0)
-    seed: int = 1
+    seed: int = Field(default=1, ge=0, description="of the random starts")
     start_positions: list[Vec2] | None = Field(default=None, description="explicit starts, one per drone")
     slot_assignment: Literal["nearest", "by_id"] = Field(
         default="nearest",

@@ -2,7 +2,7 @@
 
 swarm-companion --config FILE        fly this drone
 swarm-companion check-config FILE    validate a config; print it with every default filled in (TOML)
-swarm-companion bench NAME [...]     controller benchmarks (e.g. `bench prc`)
+swarm-companion bench NAME [...]     benchmarks and measurements: `bench prc`, `bench fuzz`, `bench bad-input`
 """
 
 from __future__ import annotations
@@ -64,7 +64,7 @@ def _check_config(argv: list[str]) -> int:
     return 0
 
 
-BENCHES = {"prc": "companion.bench.prc"}
+BENCHES = {"prc": "companion.bench.prc", "fuzz": "companion.bench.fuzz", "bad-input": "companion.bench.bad_input_table"}
 
 
 def _bench(argv: list[str]) -> int:

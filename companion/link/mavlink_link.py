@@ -94,12 +94,11 @@ class MavlinkLink:
         while not self._closing.is_set():
             try:
                 msg = self._conn.recv_match(blocking=True, timeout=0.1)
+                if msg is not None:
+                    self._handle(msg)
             except Exception:  # a broken datagram must not stop the link  # noqa: BLE001
                 with self._state_lock:
                     self._telemetry.malformed += 1
-                continue
-            if msg is not None:
-                self._handle(msg)
 
     def _handle(self, msg) -> None:
         kind = msg.get_type()
@@ -110,41 +109,18 @@ class MavlinkLink:
         if self._tlog is not None:
             self._tlog.record(bytes(msg.get_msgbuf()))
         src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
-        if kind == "HEARTBEAT":
-            if src_comp != mav.MAV_COMP_ID_AUTOPILOT1 or msg.type == mav.MAV_TYPE_GCS:
-                return
-            with self._state_lock:
-                self.target_system = self.target_system or src_sys
-                if src_sys != self.target_system:
-                    return
-                t = self._telemetry
-                t.heartbeat_at = time.monotonic()
-                t.custom_mode = msg.custom_mode
-                t.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-            return
-        if not self.target_system or src_sys != self.target_system:
-            return
         with self._state_lock:
-            t = self._telemetry
-            if kind == "GLOBAL_POSITION_INT":
-                t.global_at = time.monotonic()
-                t.lat_deg, t.lon_deg, t.alt_amsl_m = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
-                t.home_amsl_m = (msg.alt - msg.relative_alt) * 1e-3
-                t.velocity_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 0.01
-            elif kind == "LOCAL_POSITION_NED":
-                t.local_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
-            elif kind == "ATTITUDE":
-                t.yaw_ned = msg.yaw
-            elif kind == "EXTENDED_SYS_STATE":
-                t.landed_state = msg.landed_state
-            elif kind in ("BATTERY_STATUS", "SYS_STATUS"):
-                if msg.battery_remaining >= 0:  # -1: the autopilot does not know
-                    t.battery_pct = float(msg.battery_remaining)
-            elif kind == "OBSTACLE_DISTANCE":
-                t.obstacle_at, t.obstacle = time.monotonic(), msg
-            elif kind == "COMMAND_ACK":
+            if kind == "HEARTBEAT":
+                if src_comp != mav.MAV_COMP_ID_AUTOPILOT1 or msg.type == mav.MAV_TYPE_GCS:
+                    return
+                self.target_system = self.target_system or src_sys
+            if not self.target_system or src_sys != self.target_system:
+                return
+            if kind == "COMMAND_ACK":
                 self._acks[msg.command] = msg.result
                 self._ack_cond.notify_all()
+            else:
+                self._telemetry.apply(msg, time.monotonic())
 
     def telemetry(self) -> Telemetry:
         """A consistent copy of the latest telemetry."""

@@ -14,6 +14,8 @@ import numpy as np
 
 from companion.frames import GeoOrigin, ned_to_enu
 
+_SAFETY_ARMED = 128  # MAV_MODE_FLAG_SAFETY_ARMED in HEARTBEAT.base_mode
+
 
 @dataclass
 class Telemetry:
@@ -35,6 +37,42 @@ class Telemetry:
     obstacle_at: float = -math.inf
     obstacle: object | None = None  # the last OBSTACLE_DISTANCE message
     malformed: int = 0  # bytes from the autopilot that did not parse
+    rejected: int = 0  # messages that parsed but hold values no vehicle reports (NaN yaw, latitude past a pole)
+
+    def apply(self, msg, now: float) -> None:
+        """Take in one message from the autopilot (pymavlink's, already known to come from it) at monotonic `now`.
+
+        A value the controller would see that no vehicle can report is dropped with its message and
+        counted, so the last good value stays and nothing non-finite reaches the controller.
+        """
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            self.heartbeat_at = now
+            self.custom_mode = msg.custom_mode
+            self.armed = bool(msg.base_mode & _SAFETY_ARMED)
+        elif kind == "GLOBAL_POSITION_INT":
+            lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
+            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                self.rejected += 1
+                return
+            self.global_at = now
+            self.lat_deg, self.lon_deg, self.alt_amsl_m = lat, lon, msg.alt * 1e-3
+            self.home_amsl_m = (msg.alt - msg.relative_alt) * 1e-3
+            self.velocity_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 0.01
+        elif kind == "LOCAL_POSITION_NED":
+            self.local_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
+        elif kind == "ATTITUDE":
+            if not math.isfinite(msg.yaw):
+                self.rejected += 1
+                return
+            self.yaw_ned = msg.yaw
+        elif kind == "EXTENDED_SYS_STATE":
+            self.landed_state = msg.landed_state
+        elif kind in ("BATTERY_STATUS", "SYS_STATUS"):
+            if 0 <= msg.battery_remaining <= 100:  # -1: the autopilot does not know
+                self.battery_pct = float(msg.battery_remaining)
+        elif kind == "OBSTACLE_DISTANCE":
+            self.obstacle_at, self.obstacle = now, msg
 
     @property
     def has_position(self) -> bool:
