@@ -87,6 +87,7 @@ def receiver():
 @pytest.mark.timeout(120)
 def test_absurd_and_damaged_mavlink_leave_the_controller_finite_values(receiver: MavlinkReceiver) -> None:
     assert receiver.push(frame(POSITION)) is None  # a good fix first: bad values must not replace it
+    outcomes = {"taken": 0, "dropped or rejected": 0}
 
     @settings(FAST, max_examples=400)
     @given(ABSURD, st.sampled_from([None, *BYTE_MUTATIONS]), st.floats(0, 1), st.integers(0, 255))
@@ -94,11 +95,12 @@ def test_absurd_and_damaged_mavlink_leave_the_controller_finite_values(receiver:
         data = frame(msg)
         if mutation is not None:
             data = mutate_bytes(data, mutation, where, value, frame(POSITION))
-        receiver.push(data)  # raises Crash if the controller would see a non-finite or out-of-range value
+        # raises Crash if the controller would see a non-finite or out-of-range value
+        outcomes["taken" if receiver.push(data) is None else "dropped or rejected"] += 1
 
     check()
+    assert outcomes["taken"] > 0 and outcomes["dropped or rejected"] > 0
     t = receiver.telemetry
-    assert t.rejected > 0  # NaN yaws, latitudes past a pole: counted, dropped
     assert np.all(np.isfinite(t.position_enu(ORIGIN))) and math.isfinite(t.yaw_enu)
 
 
