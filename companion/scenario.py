@@ -15,7 +15,7 @@ from pydantic import Field, field_validator, model_validator
 
 from companion.control.formation import formation_offsets, nearest_slots
 from companion.mission import FormationSpec, MissionSpec, Vec2, VehicleSpec
-from companion.settings import Strict, load_toml_model, parse_model
+from companion.settings import KeyProblem, Strict, load_toml_model, parse_model
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
 DEFAULT_SCENARIO = SCENARIO_DIR / "thesis-passage-1.toml"
@@ -77,14 +77,14 @@ class Scenario(Strict):
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
         n = self.swarm.drones
-        if self.formation.shape == "custom" and len(self.formation.offsets or []) != n:
-            raise ValueError(f"formation.offsets has {len(self.formation.offsets or [])} slots for swarm.drones = {n}")
-        if self.swarm.start_positions is not None and len(self.swarm.start_positions) != n:
-            raise ValueError(
-                f"swarm.start_positions has {len(self.swarm.start_positions)} entries for swarm.drones = {n}"
-            )
-        if self.formation.slots is not None and len(self.formation.slots) != n:
-            raise ValueError(f"formation.slots has {len(self.formation.slots)} entries for swarm.drones = {n}")
+        counts = {
+            "formation.offsets": len(self.formation.offsets or []) if self.formation.shape == "custom" else n,
+            "swarm.start_positions": n if self.swarm.start_positions is None else len(self.swarm.start_positions),
+            "formation.slots": n if self.formation.slots is None else len(self.formation.slots),
+        }
+        for key, count in counts.items():
+            if count != n:
+                raise KeyProblem(key, f"{count} entries for swarm.drones = {n} (one per drone)")
         return self
 
     def with_drones(self, n: int) -> Scenario:

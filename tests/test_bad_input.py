@@ -52,7 +52,7 @@ SCENARIO_MISTAKES = [
     (
         "slots for 3 of 5 drones",
         lambda s: s.replace('shape = "pentagon"', 'shape = "pentagon"\nslots = [0, 1, 2]'),
-        ["formation.slots has 3 entries for swarm.drones = 5"],
+        ["formation.slots: 3 entries for swarm.drones = 5"],
     ),
     (
         "unknown slot assignment",

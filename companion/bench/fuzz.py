@@ -264,7 +264,7 @@ def link_still_reads(link: MavlinkLink, port: int, sender: socket.socket) -> boo
 
 # --- scenario and config files -----------------------------------------------------------------
 
-_KEYED = re.compile(r"^(?P<file>[^\s:]+): (?P<key>\(top level\)|[A-Za-z_][\w-]*(?:\.[\w-]+)*): \S")
+_KEYED = re.compile(r"^(?P<file>[^\s:]+): (?P<key>[A-Za-z_][\w-]*(?:\.[\w-]+)*): \S")
 
 
 def check_one_line(message: str) -> None:
