@@ -205,26 +205,28 @@ class MavlinkReceiver:
         """Send one datagram and take in all it holds; None if it was all accepted, else what became of it."""
         self.tx.sendto(datagram, self.address)
         select.select([self.conn.port], [], [], 1.0)
-        outcome: list[str] = []
-        while True:
+        outcome: set[str] = set()
+        for _ in range(1000):  # more messages than a datagram holds: the reader would spin on these bytes
             rejected = self.telemetry.rejected
             try:
                 msg = self.conn.recv_match(blocking=False)
             except Exception as exc:  # noqa: BLE001 - the link counts these as malformed and reads on
-                outcome.append(f"pymavlink raised {exc.__class__.__name__} (counted malformed)")
+                outcome.add(f"pymavlink raised {exc.__class__.__name__} (counted malformed)")
                 continue
             if msg is None:
                 break
             kind = msg.get_type()
             if kind == "BAD_DATA":
-                outcome.append("BAD_DATA (counted malformed)")
+                outcome.add("BAD_DATA (counted malformed)")
                 continue
             if kind != "COMMAND_ACK":
                 self.telemetry.apply(msg, time.monotonic())
             if self.telemetry.rejected > rejected:
-                outcome.append(f"{kind} rejected")
+                outcome.add(f"{kind} rejected")
             controller_view(self.telemetry)
-        return "; ".join(dict.fromkeys(outcome)) or None
+        else:
+            raise Crash("the parser does not get past this datagram")
+        return "; ".join(sorted(outcome)) or None
 
     def close(self) -> None:
         self.tx.close()
@@ -372,8 +374,9 @@ class Tally:
 
 def _fold(prefix: str) -> Callable[[str], str]:
     """An error line without what varies from case to case: the folder, the value shown, the numbers."""
-    varying = re.compile(r"\(got .*?\)|b'.*?'| \(and \d+ more problem\(s\)\)")
-    return lambda line: re.sub(r"\d+", "#", varying.sub("", line.replace(prefix, "")))
+    varying = re.compile(r"\(got .*?\)|b'.*?'|b\".*?\"| \(and \d+ more problem\(s\)\)")
+    number = re.compile(r"-?\d+(\.\d+)?(e[+-]?\d+)?")
+    return lambda line: number.sub("#", varying.sub("…", line.replace(prefix, "")))
 
 
 def run_target(target: str, cases: int, seed: int, port: int = DEFAULT_PORT) -> Tally:
