@@ -376,7 +376,7 @@ def _fold(prefix: str) -> Callable[[str], str]:
     """An error line without what varies from case to case: the folder, the value shown, the numbers."""
     varying = re.compile(r"\(got .*?\)|b'.*?'|b\".*?\"| \(and \d+ more problem\(s\)\)")
     number = re.compile(r"-?\d+(\.\d+)?(e[+-]?\d+)?")
-    return lambda line: number.sub("#", varying.sub("…", line.replace(prefix, "")))
+    return lambda line: number.sub("#", varying.sub("", line.replace(prefix, "")))
 
 
 def run_target(target: str, cases: int, seed: int, port: int = DEFAULT_PORT) -> Tally:
