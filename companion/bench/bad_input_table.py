@@ -40,6 +40,8 @@ MISTAKES = [
     Mistake("out of range", CONFIG, "lat_deg = 47.397742", "lat_deg = 123.0"),
     Mistake("not a finite number", CONFIG, "\nspeed = 1.0", "\nspeed = nan"),
     Mistake("coordinate too far", CONFIG, "goal_line = 22.0", "goal_line = 1e9"),
+    Mistake("unknown controller", CONFIG, 'name = "prc"', 'name = "mpc"'),
+    Mistake("unknown controller parameter", CONFIG, "rate_hz = 10.0", "rate_hz = 10.0\nparams = { horizon = 15 }"),
     Mistake("bad enum", CONFIG, 'on_low_battery = "land"', 'on_low_battery = "panic"'),
     Mistake("bad URL", CONFIG, 'url = "udpin:0.0.0.0:14540"', 'url = "udp://0.0.0.0:14540"'),
     Mistake("bad port in the URL", CONFIG, 'url = "udpin:0.0.0.0:14540"', 'url = "udpin:0.0.0.0:99999"'),

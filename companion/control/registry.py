@@ -28,17 +28,22 @@ _FACTORIES: dict[str, tuple[type[BaseModel], Callable[[ControllerSetup, Any], Co
 CONTROLLERS: tuple[str, ...] = tuple(_FACTORIES)
 
 
-def make_controller(name: str, setup: ControllerSetup, params: dict | None = None) -> Controller:
-    """A new controller instance for one drone."""
+def check_params(name: str, params: dict | None = None) -> BaseModel:
+    """The named controller's parameters, parsed; a ValueError naming the controller or the key if not."""
     if name not in _FACTORIES:
         raise ValueError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
-    model, factory = _FACTORIES[name]
+    model = _FACTORIES[name][0]
     given = dict(params or {})
     unknown = sorted(set(given) - set(model.model_fields))
     if unknown:
         raise ValueError(f"{name}: unknown parameter {unknown[0]!r}; allowed: {', '.join(sorted(model.model_fields))}")
     try:
-        parsed = model.model_validate(given)
+        return model.model_validate(given)
     except ValidationError as exc:
         raise ValueError(validation_message(f"{name} parameters", exc)) from None
-    return factory(setup, parsed)
+
+
+def make_controller(name: str, setup: ControllerSetup, params: dict | None = None) -> Controller:
+    """A new controller instance for one drone."""
+    parsed = check_params(name, params)
+    return _FACTORIES[name][1](setup, parsed)

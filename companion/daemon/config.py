@@ -207,6 +207,19 @@ class ControllerSection(Strict):
     rate_hz: float = Field(default=10.0, ge=1.0, le=50.0, description="control loop rate")
     params: dict[str, Any] = {}
 
+    @model_validator(mode="after")
+    def _known(self) -> ControllerSection:
+        """What the daemon would refuse at start, refused by check-config too."""
+        from companion.control.registry import CONTROLLERS, check_params  # the controllers only when checked
+
+        if self.name not in CONTROLLERS:
+            raise KeyProblem("name", f"unknown controller {self.name!r} (allowed: {', '.join(CONTROLLERS)})")
+        try:
+            check_params(self.name, self.params)
+        except ValueError as exc:
+            raise KeyProblem("params", str(exc)) from None
+        return self
+
 
 class FlightSection(Strict):
     autostart: bool = Field(default=False, description="arm and fly at once, without waiting for a start")

@@ -35,10 +35,9 @@ def _main(argv: list[str] | None = None) -> int:
     from companion.control.registry import make_controller
     from companion.daemon.runner import Companion, setup_of
 
-    try:
-        controller = make_controller(cfg.controller.name, setup_of(cfg), cfg.controller.params)
-    except ValueError as exc:  # an unknown controller or parameter name
-        raise UserError(f"{args.config}: controller: {exc}") from None
+    controller = make_controller(
+        cfg.controller.name, setup_of(cfg), cfg.controller.params
+    )  # name, params: checked on load
     companion = Companion(cfg, controller)
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: companion.stop())
