@@ -2,7 +2,7 @@
 
 swarm-companion --config FILE        fly this drone
 swarm-companion check-config FILE    validate a config; print it with every default filled in (TOML)
-swarm-companion bench NAME [...]     controller benchmarks (e.g. `bench prc`)
+swarm-companion bench NAME [...]     benchmarks and measurements: `bench prc`, `bench fuzz`, `bench bad-input`
 """
 
 from __future__ import annotations
@@ -35,10 +35,9 @@ def _main(argv: list[str] | None = None) -> int:
     from companion.control.registry import make_controller
     from companion.daemon.runner import Companion, setup_of
 
-    try:
-        controller = make_controller(cfg.controller.name, setup_of(cfg), cfg.controller.params)
-    except ValueError as exc:  # an unknown controller or parameter name
-        raise UserError(f"{args.config}: controller: {exc}") from None
+    controller = make_controller(
+        cfg.controller.name, setup_of(cfg), cfg.controller.params
+    )  # name, params: checked on load
     companion = Companion(cfg, controller)
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: companion.stop())
@@ -64,7 +63,7 @@ def _check_config(argv: list[str]) -> int:
     return 0
 
 
-BENCHES = {"prc": "companion.bench.prc"}
+BENCHES = {"prc": "companion.bench.prc", "fuzz": "companion.bench.fuzz", "bad-input": "companion.bench.bad_input_table"}
 
 
 def _bench(argv: list[str]) -> int:
