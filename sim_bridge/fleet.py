@@ -5,7 +5,8 @@ vehicle (`flight_control`) -> the attitude/rate/motor loops and rigid-body dynam
 JSBSim at PHYSICS_HZ (C++, `jsbsim/aircraft/quadrotor`) -> state read back into each
 vehicle's `BodyState` -> each commander's `update`. Only a handful of properties cross the
 Python boundary per vehicle and tick, which is what keeps 50 vehicles faster than real time.
-Wind and turbulence are JSBSim's (the airframe's drag is how they push the vehicle).
+Wind and turbulence are JSBSim's (the airframe's drag is how they push the vehicle); a vehicle's
+SIM_GUST_* parameters add a gust (and turbulence) on top of the steady wind while they are set.
 """
 
 from __future__ import annotations
@@ -81,6 +82,8 @@ class Fleet:
             [f.get_property_manager().get_node(f"fcs/motor-ok[{m}]") for m in range(MOTORS)] for f in self._fdms
         ]
         self._failed: list[tuple[int, ...]] = [()] * len(self.vehicles)
+        self.wind = wind
+        self._gusts = [(0.0, 0.0, 0)] * len(self.vehicles)  # the SIM_GUST_* values applied
         self._rest = [self._settle(f, props) for f, props in zip(self._fdms, self._props, strict=True)]
         self._read(0.0)
 
@@ -97,15 +100,20 @@ class Fleet:
         fdm["ic/psi-true-deg"] = math.degrees(v.heading)
         fdm["simulation/randomseed"] = index + 1  # turbulence differs between vehicles, repeatably
         fdm.run_ic()
-        we, wn, wu = wind.velocity
-        fdm["atmosphere/wind-north-fps"], fdm["atmosphere/wind-east-fps"] = wn / FT, we / FT
-        fdm["atmosphere/wind-down-fps"] = -wu / FT
-        severity = TURBULENCE[wind.turbulence]
-        if severity:
-            fdm["atmosphere/turb-type"] = 3  # ttMilspec (Dryden)
-            fdm["atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps"] = math.hypot(we, wn) / FT
-            fdm["atmosphere/turbulence/milspec/severity"] = severity
+        _set_wind(fdm, wind)
         return fdm
+
+    def _gust(self, i: int, v: Vehicle) -> None:
+        """Apply vehicle i's SIM_GUST_* parameters when they changed: the gust adds to the steady wind."""
+        p = v.params
+        gust = (p.gust_speed, p.gust_from_deg, p.gust_turbulence)
+        if gust == self._gusts[i]:
+            return
+        self._gusts[i] = gust
+        g = Wind.from_heading(gust[0], gust[1]).velocity
+        turbulence = list(TURBULENCE)[gust[2]] if gust[2] else self.wind.turbulence
+        total = tuple(a + b for a, b in zip(self.wind.velocity, g, strict=True))
+        _set_wind(self._fdms[i], Wind(total, turbulence))  # type: ignore[arg-type]
 
     def _settle(self, fdm: jsbsim.FGFDMExec, props: list) -> float:
         """Sit the vehicle on its feet; its height then is the shared frame's z = 0 (ground level)."""
@@ -125,6 +133,7 @@ class Fleet:
         steps = min(steps, MAX_STEPS)
         h = steps / PHYSICS_HZ
         for i, v in enumerate(self.vehicles):
+            self._gust(i, v)
             b = v.body
             cmd = self.controls[i].step(
                 v.target(), v.params, b.pos.tolist(), b.vel.tolist(), b.acc.tolist(), float(b.att[2]), b.on_ground, h
@@ -163,6 +172,17 @@ class Fleet:
             b.rates = np.array([p, q, r])
             b.thrust = thrust
             b.on_ground = pos[2] < ON_GROUND_Z and abs(vel[2]) < 0.3
+
+
+def _set_wind(fdm: jsbsim.FGFDMExec, wind: Wind) -> None:
+    we, wn, wu = wind.velocity
+    fdm["atmosphere/wind-north-fps"], fdm["atmosphere/wind-east-fps"] = wn / FT, we / FT
+    fdm["atmosphere/wind-down-fps"] = -wu / FT
+    severity = TURBULENCE[wind.turbulence]
+    fdm["atmosphere/turb-type"] = 3 if severity else 0  # ttMilspec (Dryden), or none
+    if severity:
+        fdm["atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps"] = math.hypot(we, wn) / FT
+        fdm["atmosphere/turbulence/milspec/severity"] = severity
 
 
 def _wrap(a: float) -> float:

@@ -17,7 +17,10 @@ Served: COMMAND_LONG / COMMAND_INT (one decoding path) with COMMAND_ACK, offboar
 setpoints (`setpoint_decode`), the parameter and mission protocols (`param_protocol`,
 `mission_protocol`), TIMESYNC, the telemetry streams (`telemetry`) with
 SET_MESSAGE_INTERVAL / REQUEST_MESSAGE, and every vehicle event as STATUSTEXT.
-`cut_link` models a radio outage: nothing in or out for a while.
+`cut_link` models a radio outage: nothing in or out for a while. MAV_CMD_INJECT_FAILURE of
+FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL (PX4's `failure mavlink_signal off`) cuts only the companion's
+link (the offboard port, base + i) until the matching OK, while a ground station on the GCS port,
+which sent the command, keeps its own link to send that OK.
 """
 
 from __future__ import annotations
@@ -48,6 +51,7 @@ FAILURE_UNITS = {
     MAV.FAILURE_UNIT_SENSOR_GPS: "gps",
     MAV.FAILURE_UNIT_SENSOR_DISTANCE_SENSOR: "lidar",
     MAV.FAILURE_UNIT_SYSTEM_MOTOR: "motor",
+    MAV.FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL: "mavlink",
 }
 # Vehicle event texts -> STATUSTEXT severity (first match; otherwise INFO)
 _SEVERITY = (
@@ -171,6 +175,7 @@ class VehicleEndpoint:
         self._reported = (vehicle.custom_mode, vehicle.armed)  # what the last HEARTBEAT said
         self._cuts: list[tuple[float, float]] = []  # link outages, [start, end)
         self._link_down = False
+        self.companion_cut = False  # the companion's link cut by an injected mavlink_signal failure
         self._text_id = 0  # STATUSTEXT chunk sequence id
 
     def _parser(self) -> mavlink.MAVLink:
@@ -217,6 +222,9 @@ class VehicleEndpoint:
             self.stats["cut_tx"] += messages
             return
         for addr in self._fixed if self.peer is None or self.peer in self._fixed else (*self._fixed, self.peer):
+            if self.companion_cut and addr == self.remote:
+                self.stats["cut_tx"] += messages
+                continue
             try:
                 self.sock.sendto(buf, addr)
             except (BlockingIOError, ConnectionRefusedError):
@@ -235,7 +243,7 @@ class VehicleEndpoint:
             except OSError:  # e.g. ICMP port unreachable from an earlier send
                 self.stats["recv_errors"] += 1
                 continue
-            if self._link_down:
+            if self._link_down or (self.companion_cut and addr == self.remote):
                 self.stats["cut_rx"] += 1
                 continue
             self.handle_datagram(data, addr, now)
@@ -377,7 +385,7 @@ class VehicleEndpoint:
         return result
 
     def _inject_failure(self, p: tuple[float, ...]) -> Result:
-        """MAV_CMD_INJECT_FAILURE as PX4: DENIED unless SYS_FAILURE_EN is 1; only OK/OFF of GPS, lidar, motors."""
+        """MAV_CMD_INJECT_FAILURE as PX4: DENIED unless SYS_FAILURE_EN is 1; only OK/OFF of GPS, lidar, motors, link."""
         if self.vehicle.params.failure_injection != 1:
             return Result.DENIED
         if not all(math.isfinite(x) for x in p[:3]):
@@ -386,6 +394,10 @@ class VehicleEndpoint:
         kind = int(p[1])
         if unit is None or kind not in (MAV.FAILURE_TYPE_OK, MAV.FAILURE_TYPE_OFF):
             return Result.UNSUPPORTED
+        if unit == "mavlink":
+            self.companion_cut = kind == MAV.FAILURE_TYPE_OFF
+            self._event(f"failure injected: companion mavlink link {'off' if self.companion_cut else 'ok'}")
+            return Result.ACCEPTED
         return self.vehicle.inject_failure(unit, kind == MAV.FAILURE_TYPE_OFF, int(p[2]))
 
     def _after_ack(self, cmd: Command, result: Result, now: float) -> None:

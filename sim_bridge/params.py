@@ -54,6 +54,11 @@ class Params:
     battery_drain_s: float = _p("SIM_BAT_DRAIN", 0.0, 0.0, 86400.0)  # PX4 SITL's: empty the pack in this
     # many armed seconds (0, our default: drain with thrust instead); it stops at SIM_BAT_MIN_PCT
     battery_min_pct: float = _p("SIM_BAT_MIN_PCT", 50.0, 0.0, 100.0)
+    # ours, after ArduPilot SITL's SIM_WIND_*: a gust blowing on top of the scenario's wind while set,
+    # e.g. by a fault-injection flight over the GCS port (PARAM_SET); turbulence 0 keeps the scenario's
+    gust_speed: float = _p("SIM_GUST_SPD", 0.0, 0.0, 30.0)  # m/s
+    gust_from_deg: float = _p("SIM_GUST_DIR", 0.0, 0.0, 360.0)  # where it blows from: 0 north, 90 east
+    gust_turbulence: int = _p("SIM_GUST_TURB", 0, 0, 3, INT)  # 1 light, 2 moderate, 3 severe
     # multicopter position control (mc_pos_control), ENU inside, limits as in PX4
     cruise_speed: float = _p("MPC_XY_CRUISE", 5.0, 0.0, 20.0)  # auto-mode horizontal speed
     max_speed_xy: float = _p("MPC_XY_VEL_MAX", 12.0, 0.0, 20.0)

@@ -27,6 +27,7 @@ import numpy as np
 import zenoh
 
 from companion.bus import keys
+from companion.bus.faults import BusFaults
 from companion.bus.wire import StateMessage, WireEncodeError, WireError, decode_neighbour, encode_state
 from companion.control.types import NeighbourState
 from companion.errors import UserError
@@ -208,6 +209,8 @@ class SwarmBus:
     moved on (32 messages).
 
     `config_file`: a Zenoh config file the session's config starts from (see build_config).
+    `faults`: injected faults for a fault-injection flight (companion.bus.faults), applied to what
+    is published and heard; their counters join `counters()`.
     """
 
     def __init__(
@@ -227,7 +230,9 @@ class SwarmBus:
         late_after: float = 1.0,
         wall_clock: Callable[[], float] = time.time,
         monotonic: Callable[[], float] = time.monotonic,
+        faults: BusFaults | None = None,
     ) -> None:
+        self.faults = faults
         try:
             self._state_key = keys.state_key(swarm_id, drone_id)
             self._all_states_key = keys.all_states_key(swarm_id)
@@ -301,6 +306,8 @@ class SwarmBus:
         loop, and neighbours then see us go stale, which is the safe reading."""
         if msg.drone_id != self.drone_id:
             raise ValueError(f"publishing drone {msg.drone_id}'s state on drone {self.drone_id}'s bus")
+        if self.faults is not None:
+            msg = self.faults.outgoing(msg)
         try:
             payload = encode_state(msg)
         except WireEncodeError:
@@ -310,7 +317,10 @@ class SwarmBus:
             self._count("publish_error")
             return False
         try:
-            self._publisher.put(payload)
+            if self.faults is None:
+                self._publisher.put(payload)
+            elif not self.faults.send(payload, self._publisher.put):
+                return False  # swallowed by an injected fault (counted there)
         except zenoh.ZError:
             self._count("publish_error")
             return False
@@ -320,6 +330,8 @@ class SwarmBus:
     # -- receiving (Zenoh's thread) -------------------------------------------------------
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        if self.faults is not None and self.faults.drops_incoming():
+            return
         try:
             self._receive(str(sample.key_expr), sample.payload.to_bytes())
         except Exception:  # noqa: BLE001 - nothing may escape into Zenoh's thread
@@ -414,7 +426,8 @@ class SwarmBus:
     def counters(self) -> dict[str, int]:
         """A snapshot of the receive/publish counters (see COUNTER_NAMES)."""
         with self._lock:
-            return dict(self._counters)
+            counters = dict(self._counters)
+        return counters if self.faults is None else {**counters, **self.faults.counts}
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -428,6 +441,8 @@ class SwarmBus:
             if self._closed:
                 return
             self._closed = True
+        if self.faults is not None:
+            self.faults.close()
         release(self._subscriber, self._publisher, session=self._session)
 
     def __enter__(self) -> SwarmBus:

@@ -27,6 +27,7 @@ import numpy as np
 import tomli_w
 from pydantic import AfterValidator, Field, PrivateAttr, ValidationInfo, field_validator, model_validator
 
+from companion.bus.faults import FaultsSection
 from companion.errors import UserError
 from companion.frames import GeoOrigin
 from companion.geometry import inside_any
@@ -291,6 +292,7 @@ class CompanionConfig(Strict):
     obstacles: ObstaclesSection = ObstaclesSection()
     safety: SafetySection = SafetySection()
     log: LogSection = LogSection()
+    faults: FaultsSection = FaultsSection()  # fault-injection flights only (companion.bus.faults)
 
     _source: str = PrivateAttr(default="config")  # the file it was loaded from, for error lines
 

@@ -19,6 +19,7 @@ from pydantic import ValidationError
 
 from companion.bus.control_endpoint import DroneControl
 from companion.bus.control_messages import PLAN_COMMANDS, Command, DroneStatus, encode
+from companion.bus.faults import BusFaults
 from companion.bus.wire import Health, StateMessage
 from companion.bus.zenoh_bus import SwarmBus
 from companion.control.formation import formation_depth
@@ -109,6 +110,7 @@ class Companion:
                 tls=tls_files(cfg),
                 config_file=cfg.zenoh.config_file,
                 late_after=cfg.zenoh.neighbour_timeout_s,
+                faults=BusFaults(cfg.faults.inject, seed=cfg.drone_id) if cfg.faults.inject else None,
             )
             try:
                 self.control = DroneControl(self.bus.session, cfg.swarm.id, cfg.drone_id)
@@ -134,6 +136,7 @@ class Companion:
         # the hold/land distance past the goal line when neighbours are not all there yet
         self._goal_margin = formation_depth(self.setup.offsets) + 2.0
         self._plan_dump: tuple[CompanionConfig | None, dict, dict] = (None, {}, {})
+        self._flew = False  # has flown the mission: once disarmed again, it stops publishing its state
 
     # --- lifecycle -------------------------------------------------------------------------
     def _enter(self, phase: Phase, why: str = "") -> None:
@@ -291,7 +294,9 @@ class Companion:
             command = None
         if command is not None:
             self.link.send_velocity(command, self.heading)
-        self._publish(now, position, velocity, decision, tel)
+        self._flew |= self.phase == Phase.MISSION
+        if tel.armed or not self._flew:  # disarmed after flying (landed, crashed): out of the formation
+            self._publish(now, position, velocity, decision, tel)
         self._last = decision
         self._report(now, tel, position, velocity)
         t3 = time.perf_counter()
@@ -342,6 +347,8 @@ class Companion:
                 self._enter(verdict.phase, f"operator {command.cmd}: {why}")
             if verdict.request is not None:
                 self._request(verdict.request)
+            if command.cmd == "start" and accepted and self.bus.faults is not None:
+                self.bus.faults.start_clock()  # injected faults count from the swarm's start
         self.log.write("operator", cmd=command.cmd, id=command.id, args=command.args, accepted=accepted, why=why)
         self.control.ack(command, accepted, self.phase.value, why)
 

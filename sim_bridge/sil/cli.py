@@ -1,11 +1,16 @@
 """`swarm-sil`: run a whole swarm in software-in-the-loop and score the flight.
 
-    swarm-sil run [SCENARIO] [--drones N] [--controller NAME] [--out DIR] [--neighbour-range M]
+    swarm-sil run [SCENARIO] [--drones N] [--controller NAME] [--out DIR] [--neighbour-range M] [--fault SPEC ...]
+    swarm-sil faults [--kinds NAME,...] [--out DIR]
     swarm-sil eval [--scenarios NAME,...] [--controllers NAME,...] [--seeds 1-10] [--plant lagged] [--out DIR]
 
 SCENARIO is a scenario file or the name of a bundled one (configs/scenarios/);
 with no arguments the default scenario is flown by its 5 drones. Exit code 0 on a
 successful flight, 1 on a failed one, 2 on bad input.
+
+`--fault KIND@T[+DURATION][:key=value,...]` injects a fault T s after the swarm's start
+(sim_bridge.sil.faults); `faults` flies the default scenario once per fault kind with PRC and
+prints one Markdown row per fault (a measurement: exit code 0 when the flights ran).
 
 `eval` flies a scenario x controller x seed grid in-process (sim_bridge.evaluate) and
 prints the thesis' Table 4.1 columns per cell. It is a measurement: exit code 0 when the
@@ -22,6 +27,7 @@ from pathlib import Path
 from companion.control.registry import CONTROLLERS
 from companion.errors import UserError, run_cli
 from companion.scenario import DEFAULT_SCENARIO, SCENARIO_DIR, load_scenario
+from sim_bridge.sil.faults import EXAMPLES, KINDS, parse_faults
 
 DEFAULT_CONTROLLER = "prc"
 
@@ -57,6 +63,18 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         metavar="M",
         help="the companions' zenoh.neighbour_range_m: only drones this close count (default: every one heard)",
     )
+    run.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help=f"inject a fault: KIND@T[+DURATION][:key=value,...], KIND one of {', '.join(KINDS)}; e.g. {EXAMPLES}",
+    )
+    fm = sub.add_parser("faults", help="the fault matrix: one default-scenario PRC flight per fault kind")
+    fm.add_argument("--kinds", default=None, help=f"comma-separated, of {', '.join(KINDS)} (default: all)")
+    fm.add_argument("--out", type=Path, default=None, help="output directory (default runs/faults-<time>)")
+    fm.add_argument("--mavlink-base-port", type=int, default=14540, help="vehicle i uses UDP base+i")
+    fm.add_argument("--zenoh-base-port", type=int, default=17447, help="drone i's Zenoh peer listens on TCP base+i")
     ev = sub.add_parser("eval", help="score a scenario x controller x seed grid in-process (fast, lockstep)")
     ev.add_argument(
         "--scenarios", default=None, help="comma-separated files or bundled names (default: thesis-passage-1,2)"
@@ -122,6 +140,8 @@ def _main(argv: list[str] | None = None) -> int:
         from sim_bridge.evaluate import main as evaluate
 
         return evaluate(args)
+    if args.command == "faults":
+        return _fault_matrix(args)
     path = resolve_scenario(args.scenario)
     scenario = load_scenario(path)
     if args.drones is not None:
@@ -130,11 +150,10 @@ def _main(argv: list[str] | None = None) -> int:
         scenario = scenario.with_drones(args.drones)
     if args.controller not in CONTROLLERS:
         raise UserError(f"--controller {args.controller!r}: unknown; choose one of {', '.join(CONTROLLERS)}")
-    for flag, port in (("--mavlink-base-port", args.mavlink_base_port), ("--zenoh-base-port", args.zenoh_base_port)):
-        if not 1024 <= port <= 65000:
-            raise UserError(f"{flag} {port}: must be between 1024 and 65000")
+    _check_ports(args)
     if args.neighbour_range is not None and not args.neighbour_range > 0:
         raise UserError(f"--neighbour-range {args.neighbour_range}: must be a positive distance in metres")
+    faults = parse_faults(args.fault, scenario.swarm.drones)
     out = args.out or Path("runs") / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     from sim_bridge.sil.launcher import SilOptions, run_sil
 
@@ -152,6 +171,7 @@ def _main(argv: list[str] | None = None) -> int:
             zenoh_base_port=args.zenoh_base_port,
             timeout_s=args.timeout,
             neighbour_range_m=args.neighbour_range,
+            faults=faults,
         ),
         report=_progress_printer(),
     )
@@ -161,6 +181,28 @@ def _main(argv: list[str] | None = None) -> int:
     if metrics["outcome"] == "interrupted":
         return 130
     return 0 if metrics["success"] else 1
+
+
+def _check_ports(args: argparse.Namespace) -> None:
+    for flag, port in (("--mavlink-base-port", args.mavlink_base_port), ("--zenoh-base-port", args.zenoh_base_port)):
+        if not 1024 <= port <= 65000:
+            raise UserError(f"{flag} {port}: must be between 1024 and 65000")
+
+
+def _fault_matrix(args: argparse.Namespace) -> int:
+    from sim_bridge.sil.fault_matrix import DEFAULT_FAULTS, run_matrix
+
+    kinds = list(DEFAULT_FAULTS) if args.kinds is None else [k.strip() for k in args.kinds.split(",")]
+    for k in kinds:
+        if k not in DEFAULT_FAULTS:
+            raise UserError(f"--kinds {args.kinds}: unknown kind {k!r}; choose of {', '.join(DEFAULT_FAULTS)}")
+    _check_ports(args)
+    out = args.out or Path("runs") / f"faults-{time.strftime('%Y%m%d-%H%M%S')}"
+    scenario = load_scenario(DEFAULT_SCENARIO)
+    text = run_matrix(scenario, DEFAULT_SCENARIO, out, kinds, args.mavlink_base_port, args.zenoh_base_port)
+    print(text, flush=True)
+    print(f"swarm-sil faults: table in {out / 'faults.md'}", flush=True)
+    return 0
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -33,6 +33,9 @@ from companion.flight_records import read_flight_log
 from companion.operator.client import SwarmControl
 from companion.scenario import Scenario
 from sim_bridge.report import write_report
+from sim_bridge.sil.fault_outcome import fault_outcome
+from sim_bridge.sil.faults import COMPANION_KINDS, LEAVES_SWARM, SIM_KINDS, Fault
+from sim_bridge.sil.inject import FaultInjector, GroundStation
 from sim_bridge.sil.processes import ProcessGroup
 from sim_bridge.sil.scoring import (
     collision_events,
@@ -91,6 +94,15 @@ class SilOptions:
     timeout_s: float | None = None
     swarm_id: str = "sil"
     neighbour_range_m: float | None = None  # the companions' zenoh.neighbour_range_m (None: every drone heard)
+    faults: tuple[Fault, ...] = ()  # --fault: injected during the flight (sim_bridge.sil.faults)
+
+    def gcs_port(self) -> int:
+        """The simulator's ground-station port for fault injection: right after the vehicles' own ports."""
+        n = self.scenario.swarm.drones
+        return self.mavlink_base_port + local_port_offset(n) + n
+
+    def sim_faults(self) -> bool:
+        return any(f.kind in SIM_KINDS for f in self.faults)
 
 
 def _check_port_free(kind: int, port: int, flag: str) -> None:
@@ -137,7 +149,18 @@ def companion_config(opt: SilOptions, drone_id: int, *, autostart: bool = False)
         "controller": {"name": opt.controller, "rate_hz": 10.0},
         "flight": {"autostart": autostart, "at_goal": "hold"},
         "log": {"dir": str(opt.out / "logs")},
+        **_faults_section(opt, drone_id),
     }
+
+
+def _faults_section(opt: SilOptions, drone_id: int) -> dict:
+    """The `[faults]` a drone's companion carries out itself (partition, liar, bus), allowed for this flight only."""
+    n = opt.scenario.swarm.drones
+    mine = [f.companion_window() for f in opt.faults if f.kind in COMPANION_KINDS and drone_id in f.targets(n)]
+    for w in mine:
+        if w["duration_s"] is None:
+            del w["duration_s"]
+    return {"faults": {"allow": True, "inject": mine}} if mine else {}
 
 
 def _timeout(sc: Scenario, override: float | None) -> float:
@@ -147,9 +170,11 @@ def _timeout(sc: Scenario, override: float | None) -> float:
 class Watch:
     """Online view of the truth log: has the flight ended, and why."""
 
-    def __init__(self, path: Path, scenario: Scenario):
+    def __init__(self, path: Path, scenario: Scenario, out_of_flight: frozenset[int] = frozenset()):
         self.tail = TruthTail(path)
         self.sc = scenario
+        # drones a fault takes out of the flight by design (GPS lost: PX4 lands; a motor off): not awaited at the goal
+        self.flying = [i for i in range(scenario.swarm.drones) if i not in out_of_flight]
         self.rows: list[dict] = []
         self.latest_t = math.nan
         self.min_separation = math.inf
@@ -171,7 +196,9 @@ class Watch:
         pairs, walls = collision_events(recent, self.sc)
         if pairs or walls:
             return f"collision (pairs {sorted(pairs)}, wall contacts {sorted(walls)})"
-        if np.all(progress(recent, self.sc.mission.u_ref)[-1] >= self.sc.mission.goal_line):
+        if self.flying and np.all(
+            progress(recent, self.sc.mission.u_ref)[-1, self.flying] >= self.sc.mission.goal_line
+        ):
             return "all drones past the goal line"
         return None
 
@@ -200,12 +227,22 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
     for sig in (signal.SIGINT, signal.SIGTERM):  # SIGINT too: a shell's background job starts with it ignored
         signal.signal(sig, _interrupt)
     started = time.monotonic()
+    gcs = None
+    sim_faults = []
+    if opt.sim_faults():  # the launcher is the ground station that injects them, as on PX4 SITL
+        _check_port_free(socket.SOCK_DGRAM, opt.gcs_port(), "--mavlink-base-port")
+        sim_faults = ["--gcs-port", str(opt.gcs_port()), "--param", "SYS_FAILURE_EN=1"]
+        ports = [opt.mavlink_base_port + local_port_offset(n) + i for i in range(n)]
+        gcs = GroundStation(opt.gcs_port(), ports)
+    injector = FaultInjector(
+        opt.faults, n, gcs, lambda i: procs.kill(f"drone-{i}"), lambda i: _start_companion(opt, procs, i)
+    )
     try:
         sim = procs.start(
             "sim",
             "sim_bridge.sim_main",
             ["--vehicles", str(n), "--scenario", str(scenario_copy), "--base-port", str(opt.mavlink_base_port),
-             "--truth-log", str(truth_path)],
+             "--truth-log", str(truth_path), *sim_faults],
             opt.out / "logs" / "sim.log",
             stdout_pipe=True,
             nice=SIM_NICE,
@@ -218,13 +255,16 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
         with SwarmControl(opt.swarm_id, [zenoh_endpoint(opt, i) for i in range(n)]) as ctl:
             outcome = start_swarm(ctl, opt, procs, start_info)
             start_info["startup_s"] = round(time.monotonic() - started, 2)  # launch to every drone started
-            outcome = outcome or _watch_flight(opt, procs, truth_path, ctl, report)
+            injector.start(start_info.get("started_at", time.time()))
+            outcome = outcome or _watch_flight(opt, procs, truth_path, ctl, report, injector)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: stop everything, still score what was flown
         outcome = "interrupted"
     finally:
         # companions first: each puts its vehicle in hold; then the simulator flushes its log
         procs.stop(names=[f"drone-{i}" for i in range(n)])
         procs.stop()
+        if gcs is not None:
+            gcs.close()
     track = read_truth(truth_path, n) if truth_path.exists() else stack_rows([], n)
     traces = [read_controller_trace(opt.out / "logs" / f"drone-{i}-flight.jsonl") for i in range(n)]
     metrics = score(track, sc, opt.controller, traces)
@@ -232,6 +272,8 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
     metrics["start"] = start_info
     metrics["wall_time_s"] = round(time.monotonic() - started, 1)
     metrics["realtime"] = realtime_summary(opt.out / "logs", n)
+    if opt.faults:
+        metrics["faults"] = fault_outcome(opt.faults, injector, track, sc, traces, opt.out / "logs")
     try:  # the plots must never cost the metrics
         metrics["report"] = str(write_report(opt.out / "report", track, sc, traces, metrics).relative_to(opt.out))
     except Exception as exc:  # noqa: BLE001
@@ -338,12 +380,18 @@ def _start_companions(opt: SilOptions, procs: ProcessGroup) -> None:
                 if _dead(procs) is not None:
                     return
                 time.sleep(0.05)
-        cfg_path = opt.out / "configs" / f"drone-{i}.toml"
-        cfg_path.write_text(tomli_w.dumps(companion_config(opt, i)))
         log = opt.out / "logs" / f"companion-{i}.log"
         size = log.stat().st_size if log.exists() else 0
-        procs.start(f"drone-{i}", "companion.daemon.main", ["--config", str(cfg_path)], log)
+        _start_companion(opt, procs, i)
         booting.append((log, size, time.monotonic()))
+
+
+def _start_companion(opt: SilOptions, procs: ProcessGroup, i: int) -> None:
+    """Write drone i's config and start its companion (again, after a `kill` fault: same config, same logs)."""
+    cfg_path = opt.out / "configs" / f"drone-{i}.toml"
+    cfg_path.write_text(tomli_w.dumps(companion_config(opt, i)))
+    log = opt.out / "logs" / f"companion-{i}.log"
+    procs.start(f"drone-{i}", "companion.daemon.main", ["--config", str(cfg_path)], log)
 
 
 def _booted(log: Path, size_before: int) -> bool:
@@ -360,10 +408,18 @@ def _dead(procs: ProcessGroup) -> str | None:
 
 
 def _watch_flight(
-    opt: SilOptions, procs: ProcessGroup, truth_path: Path, ctl: SwarmControl, report: Callable[[Progress], None] | None
+    opt: SilOptions,
+    procs: ProcessGroup,
+    truth_path: Path,
+    ctl: SwarmControl,
+    report: Callable[[Progress], None] | None,
+    injector: FaultInjector,
 ) -> str:
     """Why the flight ended: all past the goal, a collision, a dead process, every drone stopped, the timeout."""
-    watch = Watch(truth_path, opt.scenario)
+    n = opt.scenario.swarm.drones
+    watch = Watch(
+        truth_path, opt.scenario, frozenset(d for f in opt.faults if f.kind in LEAVES_SWARM for d in f.targets(n))
+    )
     limit = _timeout(opt.scenario, opt.timeout_s)
     deadline = time.monotonic() + limit
     next_report = time.monotonic()
@@ -372,8 +428,10 @@ def _watch_flight(
             return reason
         if time.monotonic() > deadline:
             return f"timeout after {limit:.0f} s"
+        injector.poll(ctl, None)
         if time.monotonic() >= next_report:
             answers = ctl.status(timeout=0.2)
+            injector.poll(ctl, answers)
             statuses = answers.values()
             phases = {s.phase for s in statuses}
             # all done: the truth log (a moment behind the bus) is about to say they are past the goal line
@@ -410,6 +468,7 @@ def start_swarm(ctl: SwarmControl, opt: SilOptions, procs: ProcessGroup, info: d
         time.sleep(POLL_S)
     info["ready_s"] = round(time.monotonic() - t0, 2)
     t1 = time.monotonic()
+    info["started_at"] = time.time()  # wall clock: the swarm's start, from which --fault times count
     acks = ctl.send(ctl.command("start"), set(range(n)), timeout=5.0)
     info["acked_s"] = round(time.monotonic() - t1, 3)
     info["acks"] = {i: {"accepted": a.accepted, "why": a.why} for i, a in acks.items()}

@@ -72,6 +72,13 @@ class ProcessGroup:
         self.procs.append((name, proc))
         return proc
 
+    def kill(self, name: str) -> None:
+        """SIGKILL the child `name` (a fault-injection flight's crash of a process) and forget it."""
+        for entry in [e for e in self.procs if e[0] == name]:
+            entry[1].kill()
+            entry[1].wait()
+            self.procs.remove(entry)
+
     def dead(self) -> list[tuple[str, int]]:
         return [(n, p.returncode) for n, p in self.procs if p.poll() is not None]
 

@@ -3,7 +3,8 @@
 Definitions, all in the shared ENU frame over the horizontal plane:
 - mission window: from the first sample with any drone in offboard to the first sample
   with every drone past the goal line (or the end of the log);
-- separation: centre-to-centre distance of a pair; a collision is a pair closer than 2r;
+- separation: centre-to-centre distance of a pair; a collision is a pair closer than 2r (in 3-D, as
+  the simulator's contacts: a drone passing over one that came down is no collision);
 - obstacle clearance: distance from a drone's body (centre minus r) to the nearest wall,
   negative inside one; a collision is a clearance below 0;
 - order: Phi = mean over the window of |sum_i v_i/|v_i|| / n (drones moving > 5 cm/s);
@@ -109,7 +110,8 @@ def mission_window(track: TruthTrack, scenario: Scenario) -> tuple[int, int, boo
 def collision_events(track: TruthTrack, scenario: Scenario) -> tuple[set[tuple[int, int]], set[int]]:
     """Distinct pairs that came closer than 2r, and drones that touched a wall."""
     r = scenario.vehicle.radius
-    d = pair_distances(track.position)
+    p = track.position
+    d = np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=-1)
     pairs = {(int(i), int(j)) for _, i, j in np.argwhere(d < 2.0 * r) if i < j}
     walls = {int(i) for _, i in np.argwhere(obstacle_clearance(track.position, scenario) < 0.0)}
     return pairs, walls
