@@ -29,7 +29,7 @@ DEFAULT_FAULTS = {
     "bus": "bus@10+20:delay_ms=200,loss=0.3",
 }
 COLUMNS = ("fault", "outcome", "collisions", "min separation in the air [m]", "goal (drones flying)", "taken out: came down",
-           "recovery [s]", "failsafes fired")  # fmt: skip
+           "recovery [s]", "drift across [m]", "failsafes fired")  # fmt: skip
 
 
 def _cell(v: object) -> str:
@@ -55,6 +55,7 @@ def row(m: dict) -> list[str]:
         "yes" if m["faults"]["reached_goal_flying"] else "no",
         down or "—",
         _cell(fo.get("recovery_s")) if "recovery_s" in fo else "—",
+        _cell(fo.get("cross_track_drift_m")),
         "; ".join(fired) or "none",
     ]
 

@@ -3,7 +3,8 @@
 Per fault: the drones it hit; the failsafes that fired (the companions' phase changes into
 failsafe / overridden / link_lost with their reasons, and the simulator's autopilot events:
 offboard loss, position loss, crashes, landings); whether the drones still flying reached the
-goal; for a drone a fault takes out (GPS loss, a motor off) how it came down; and the time to
+goal; how far the formation slid across the travel direction while the fault lasted; for a
+drone a fault takes out (GPS loss, a motor off) how it came down; and the time to
 recover: from the fault's end (a killed companion: its restart) until every drone it affects is
 back in offboard within RECOVERED_M of its formation reference (the reference of the mode and κ
 its controller reported, among the drones still flying).
@@ -117,6 +118,9 @@ def fault_outcome(
         hit = range(n) if f.kind in _SWARM_WIDE else targets  # a liar, gust or bus fault hits the others too
         row["failsafes"] = [x for i in hit for x in _companion_failsafes(logs, i, begin)]
         row["autopilot_events"] = {i: sim_events.get(i, []) for i in targets if sim_events.get(i)}
+        row["cross_track_drift_m"] = _drift(
+            track, scenario, flying, begin, t0 + f.end_s if math.isfinite(f.end_s) else None
+        )
         if f.kind in LEAVES_SWARM:
             row["came_down"] = {i: _touchdown(track, i, begin) for i in targets}
         else:
@@ -129,6 +133,19 @@ def fault_outcome(
         "events": injector.events,
         "per_fault": rows,
     }
+
+
+def _drift(track: TruthTrack, scenario: Scenario, flying: list[int], begin: float, end: float | None) -> float | None:
+    """How far the flying drones' centre moved across the travel direction from the fault's begin to its end
+    (a liar's neighbours follow its false position: the whole formation slides sideways)."""
+    if not flying:
+        return None
+    ka = min(int(np.searchsorted(track.t, begin)), len(track.t) - 1)
+    kb = len(track.t) - 1 if end is None else min(int(np.searchsorted(track.t, end)), len(track.t) - 1)
+    ux, uy = scenario.mission.u_ref
+    across = np.array([-uy, ux])
+    centre = track.position[[ka, kb]][:, flying, :2].mean(axis=1) @ across
+    return round(float(centre[1] - centre[0]), 2)
 
 
 def _airborne_separation(track: TruthTrack) -> float | None:
