@@ -19,18 +19,24 @@ from pathlib import Path
 import pytest
 
 from companion.flight_records import read_flight_log
+from companion.scenario import SCENARIO_DIR
 
 FLIGHT_1, FLIGHT_2 = 41000, 42000  # this file owns UDP/TCP 41447..41600 and 42447..42600
+# the bundled open field, with the goal line nearer: 19 m of mission instead of 25 (test time)
+SCENARIO = (SCENARIO_DIR / "open-field.toml").read_text().replace("goal_line = 18.0", "goal_line = 12.0")
 
 
 def fly(out: Path, base: int, faults: list[str]) -> tuple[dict, str]:
     flags = [x for f in faults for x in ("--fault", f)]
+    out.mkdir(parents=True, exist_ok=True)
+    scenario = out / "short-field.toml"
+    scenario.write_text(SCENARIO)
     proc = subprocess.run(
-        [sys.executable, "-m", "sim_bridge.sil.cli", "run", "open-field", "--out", str(out), *flags,
+        [sys.executable, "-m", "sim_bridge.sil.cli", "run", str(scenario), "--out", str(out / "run"), *flags,
          "--mavlink-base-port", str(base + 540), "--zenoh-base-port", str(base + 447)],
         capture_output=True, text=True, timeout=280,
     )  # fmt: skip
-    metrics = json.loads((out / "metrics.json").read_text())
+    metrics = json.loads((out / "run" / "metrics.json").read_text())
     return metrics, f"{json.dumps(metrics.get('faults'), indent=1)}\n{proc.stdout}\n{proc.stderr}"
 
 
@@ -60,7 +66,7 @@ def test_killed_companion_and_cut_link_rejoin_and_gps_loss_lands(tmp_path: Path)
     assert m["collisions"] == 0, why
     # the drones still flying reached the goal; the one without GPS is not expected there
     assert m["faults"]["flying"] == [0, 2, 3, 4] and m["faults"]["reached_goal_flying"] is True, why
-    logs = tmp_path / "logs"
+    logs = tmp_path / "run" / "logs"
     start = m["start"]["started_at"]
     # killed: the autopilot's own failsafe took the vehicle; the restarted companion waited, got the
     # operator's start, flew the mission again and was back in its slot
@@ -96,14 +102,14 @@ def test_motor_loss_partition_liar_gust_and_bus_faults(tmp_path: Path) -> None:
         [
             "motor@12:drone=3,motor=1",
             "partition@12+4:drone=4",
-            "liar@18+8:drone=2,offset=2",
+            "liar@14+6:drone=2,offset=2",
             "gust@8+6:speed=5,from_deg=0,turbulence=moderate",
             "bus@8+24:delay_ms=150,loss=0.2",
         ],
     )
     assert m["collisions"] == 0, why
     assert m["faults"]["flying"] == [0, 1, 2, 4] and m["faults"]["reached_goal_flying"] is True, why
-    logs = tmp_path / "logs"
+    logs = tmp_path / "run" / "logs"
     # a motor off: the quad falls; it hits the ground far harder than a landing (as a PX4 quad would)
     motor = per_fault(m, "motor")
     assert "failure injected: motor1 off" in motor["autopilot_events"]["3"], why
@@ -115,9 +121,11 @@ def test_motor_loss_partition_liar_gust_and_bus_faults(tmp_path: Path) -> None:
     assert "drone 4 failsafe: every neighbour lost: hold" in part["failsafes"], why
     assert any(e["accepted"] for e in events(m, "operator start", 4)), why
     assert part["recovery_s"] is not None, why
-    # the gust reached every vehicle (and was taken back), the liar and the lossy bus were carried out
+    # the gust (from the north) reached every vehicle, pushed the formation south and was taken back;
+    # the liar and the lossy bus were carried out
+    assert per_fault(m, "gust")["cross_track_drift_m"] < -0.2, why
     assert len([e for e in m["faults"]["events"] if e["fault"].startswith("gust") and e["accepted"]]) == 10, why
     shutdown = {i: [r for r in read_flight_log(logs / f"drone-{i}-flight.jsonl") if r["kind"] == "shutdown"][-1]
                 for i in range(5)}  # fmt: skip
-    assert shutdown[2]["bus"]["fault_lied"] > 50, why
+    assert shutdown[2]["bus"]["fault_lied"] > 40, why
     assert all(shutdown[i]["bus"]["fault_lost"] > 0 and shutdown[i]["bus"]["fault_delayed"] > 0 for i in (0, 1, 2)), why
