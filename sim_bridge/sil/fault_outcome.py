@@ -1,7 +1,7 @@
 """What each injected fault did to the flight, from the ground truth, the flight logs and the simulator's log.
 
-Per fault: the drones it hit; the failsafes that fired (the companions' phase changes into
-failsafe / overridden / link_lost with their reasons, and the simulator's autopilot events:
+Per fault: the drones it hit; the failsafes that fired from its start on (any drone's phase changes
+into failsafe / overridden / link_lost with their reasons, and its targets' autopilot events:
 offboard loss, position loss, crashes, landings); whether the drones still flying reached the
 goal; how far the formation slid across the travel direction while the fault lasted; for a
 drone a fault takes out (GPS loss, a motor off) how it came down; and the time to
@@ -115,8 +115,7 @@ def fault_outcome(
             rows.append({**row, "note": "the swarm never started"})
             continue
         begin = t0 + f.at_s
-        hit = range(n) if f.kind in _SWARM_WIDE else targets  # a liar, gust or bus fault hits the others too
-        row["failsafes"] = [x for i in hit for x in _companion_failsafes(logs, i, begin)]
+        row["failsafes"] = [x for i in range(n) for x in _companion_failsafes(logs, i, begin)]  # any drone's
         row["autopilot_events"] = {i: sim_events.get(i, []) for i in targets if sim_events.get(i)}
         row["cross_track_drift_m"] = _drift(
             track, scenario, flying, begin, t0 + f.end_s if math.isfinite(f.end_s) else None
