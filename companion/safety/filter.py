@@ -17,7 +17,8 @@ c tau + c^2 / (2 a) = h. A barrier already crossed (h < 0) asks for moving back 
   setpoint for `silent_coast_s` (PX4's COM_OF_LOSS_T), then brakes to a stop, and the
   barrier is widened by a disc growing at `silent_growth` m/s since it was last heard
   (up to `silent_max_growth`).
-- A live neighbour more than min_separation + vertical_clear above or below is no barrier.
+- A neighbour more than min_separation + vertical_clear above or below (for a silent one: when
+  last heard, e.g. landing) is no barrier.
 - The vertical speed is bounded apart: within the altitude band and the vertical limit.
 
 Pure (Observation + command in, FilteredCommand out, nothing kept between ticks), so the
@@ -148,15 +149,15 @@ class SafetyFilter:
             closing = -(n @ v_own) + n @ v_other
             return approach_speed(after_momentum(h, closing, env), env.brake_accel, env.latency)
 
-        level = [
-            s for s in obs.neighbours if abs(float(s.position[2]) - p[2]) <= env.min_separation + env.vertical_clear
-        ]
-        for s in level:
+        def level(states: Sequence[NeighbourState]) -> list[NeighbourState]:
+            return [s for s in states if abs(float(s.position[2]) - p[2]) <= env.min_separation + env.vertical_clear]
+
+        for s in level(obs.neighbours):
             n, h = _away(p[:2], np.asarray(s.position_at(obs.t), dtype=float)[None, :2], env.min_separation)
             v_j = np.asarray(s.velocity, dtype=float)[:2]
             c = speed(n, h, v_j)
             add(n, np.maximum(0.5 * (n @ v_own + n @ v_j - c), n @ v_j - c), f"neighbour {s.drone_id}")
-        for s in silent:
+        for s in level(silent):
             q, v_q = silent_state(s, obs.t, env.silent_coast_s, env.brake_accel)
             grown = min(env.silent_growth * max(obs.t - s.t, 0.0), env.silent_max_growth)
             n, h = _away(p[:2], q[None], env.min_separation + grown)
