@@ -15,7 +15,7 @@ from companion.bus.faults import BusFaults, FaultWindow
 from companion.bus.wire import StateMessage
 from companion.bus.zenoh_bus import SwarmBus
 
-PORT = 41900  # this file owns 41900..41919
+PORT = 11900  # this file owns 11900..11919
 
 
 def _pair(port: int, faults: BusFaults) -> tuple[SwarmBus, SwarmBus]:

@@ -34,7 +34,7 @@ from companion.link.mavlink_link import MavlinkLink, mav
 from companion.link.obstacle_distance import obstacle_points
 from companion.scenario import SCENARIO_DIR, load_scenario
 
-PORT = 41810  # 41810-41813: this file's UDP ports (the receiver, the link, the command's two)
+PORT = 11810  # 11810-11813: this file's UDP ports (the receiver, the link, the command's two)
 FAST = settings(deadline=None, suppress_health_check=[HealthCheck.too_slow])
 ENC = mav.MAVLink(None, srcSystem=1, srcComponent=1)
 FLOAT32 = st.floats(width=32)  # NaN and the infinities included

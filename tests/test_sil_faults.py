@@ -21,7 +21,7 @@ import pytest
 from companion.flight_records import read_flight_log
 from companion.scenario import SCENARIO_DIR
 
-FLIGHT_1, FLIGHT_2 = 41000, 42000  # this file owns UDP/TCP 41447..41600 and 42447..42600
+FLIGHT_1, FLIGHT_2 = 11000, 12000  # this file owns UDP/TCP 11447..11600 and 12447..12600 (below the ephemeral range)
 # the bundled open field, with the goal line nearer: 19 m of mission instead of 25 (test time)
 SCENARIO = (SCENARIO_DIR / "open-field.toml").read_text().replace("goal_line = 18.0", "goal_line = 12.0")
 
