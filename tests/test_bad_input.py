@@ -83,6 +83,16 @@ def test_sil_flag_mistakes(tmp_path: Path) -> None:
         run("sim_bridge.sil.cli", "run", "--controller", "magic", "--out", str(tmp_path)), "--controller", "erc"
     )
     assert_one_line_error(run("sim_bridge.sil.cli", "run", "--drones", "0", "--out", str(tmp_path)), "--drones")
+    short = tmp_path / "key.hex"
+    short.write_text("abcd")
+    assert_one_line_error(
+        run("sim_bridge.sil.cli", "run", "--signing-key", str(short), "--out", str(tmp_path)), "--signing-key", "64 hex"
+    )
+    short.write_text("ab" * 32)
+    signed_faults = run(
+        "sim_bridge.sil.cli", "run", "--signing-key", str(short), "--fault", "gust@5+2", "--out", str(tmp_path)
+    )
+    assert_one_line_error(signed_faults, "--signing-key", "does not sign")
 
 
 @pytest.mark.timeout(60)

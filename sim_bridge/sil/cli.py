@@ -1,6 +1,7 @@
 """`swarm-sil`: run a whole swarm in software-in-the-loop and score the flight.
 
     swarm-sil run [SCENARIO] [--drones N] [--controller NAME] [--out DIR] [--neighbour-range M] [--fault SPEC ...]
+                  [--signing-key FILE]
     swarm-sil faults [--kinds NAME,...] [--out DIR]
     swarm-sil eval [--scenarios NAME,...] [--controllers NAME,...] [--seeds 1-10] [--plant lagged] [--out DIR]
 
@@ -26,6 +27,7 @@ from pathlib import Path
 
 from companion.control.registry import CONTROLLERS, FORMATION_CONTROLLERS
 from companion.errors import UserError, run_cli
+from companion.link import signing
 from companion.scenario import DEFAULT_SCENARIO, SCENARIO_DIR, load_scenario
 from sim_bridge.sil.faults import EXAMPLES, KINDS, parse_faults
 
@@ -69,6 +71,13 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         default=[],
         metavar="SPEC",
         help=f"inject a fault: KIND@T[+DURATION][:key=value,...], KIND one of {', '.join(KINDS)}; e.g. {EXAMPLES}",
+    )
+    run.add_argument(
+        "--signing-key",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing on every companion-vehicle link with this key (64 hex digits or 32 raw bytes)",
     )
     fm = sub.add_parser("faults", help="the fault matrix: one default-scenario PRC flight per fault kind")
     fm.add_argument("--kinds", default=None, help=f"comma-separated, of {', '.join(KINDS)} (default: all)")
@@ -158,6 +167,13 @@ def _main(argv: list[str] | None = None) -> int:
     if args.neighbour_range is not None and not args.neighbour_range > 0:
         raise UserError(f"--neighbour-range {args.neighbour_range}: must be a positive distance in metres")
     faults = parse_faults(args.fault, scenario.swarm.drones)
+    if args.signing_key is not None:
+        if faults:
+            raise UserError("--signing-key: the fault injector's ground station does not sign; fly --fault without it")
+        try:
+            signing.read_key(args.signing_key)
+        except signing.SigningKeyError as exc:
+            raise UserError(f"--signing-key: {exc}") from None
     out = args.out or Path("runs") / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     from sim_bridge.sil.launcher import SilOptions, run_sil
 
@@ -176,6 +192,7 @@ def _main(argv: list[str] | None = None) -> int:
             timeout_s=args.timeout,
             neighbour_range_m=args.neighbour_range,
             faults=faults,
+            signing_key=args.signing_key,
         ),
         report=_progress_printer(),
     )

@@ -95,6 +95,7 @@ class SilOptions:
     swarm_id: str = "sil"
     neighbour_range_m: float | None = None  # the companions' zenoh.neighbour_range_m (None: every drone heard)
     faults: tuple[Fault, ...] = ()  # --fault: injected during the flight (sim_bridge.sil.faults)
+    signing_key: Path | None = None  # MAVLink 2 signing on every companion-vehicle link (--signing-key)
 
     def gcs_port(self) -> int:
         """The simulator's ground-station port for fault injection: right after the vehicles' own ports."""
@@ -140,7 +141,10 @@ def companion_config(opt: SilOptions, drone_id: int, *, autostart: bool = False)
     return {
         "drone_id": drone_id,
         "swarm": {"id": opt.swarm_id, "size": n},
-        "autopilot": {"url": f"udpin:127.0.0.1:{opt.mavlink_base_port + drone_id}"},
+        "autopilot": {
+            "url": f"udpin:127.0.0.1:{opt.mavlink_base_port + drone_id}",
+            **({"signing_key": str(opt.signing_key.resolve())} if opt.signing_key else {}),
+        },
         "origin": sc.origin.model_dump(),
         "zenoh": _zenoh_section(opt, drone_id),
         "mission": {**sc.mission.model_dump(), "direction": list(sc.mission.direction)},
@@ -242,7 +246,8 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
             "sim",
             "sim_bridge.sim_main",
             ["--vehicles", str(n), "--scenario", str(scenario_copy), "--base-port", str(opt.mavlink_base_port),
-             "--truth-log", str(truth_path), *sim_faults],
+             "--truth-log", str(truth_path), *sim_faults,
+             *(["--signing-key", str(opt.signing_key)] if opt.signing_key else [])],
             opt.out / "logs" / "sim.log",
             stdout_pipe=True,
             nice=SIM_NICE,
