@@ -90,7 +90,7 @@ def test_sil_flag_mistakes(tmp_path: Path) -> None:
     )
     short.write_text("ab" * 32)
     signed_faults = run(
-        "sim_bridge.sil.cli", "run", "--signing-key", str(short), "--fault", "gust@5+2", "--out", str(tmp_path)
+        "sim_bridge.sil.cli", "run", "--signing-key", str(short), "--fault", "kill@5+2:drone=1", "--out", str(tmp_path)
     )
     assert_one_line_error(signed_faults, "--signing-key", "does not sign")
 
