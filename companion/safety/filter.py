@@ -147,7 +147,9 @@ class SafetyFilter:
         def speed(n: np.ndarray, h: np.ndarray, v_other: np.ndarray) -> np.ndarray:
             """c for barriers along n with margins h, closing now at -n.(v_own - v_other)."""
             closing = -(n @ v_own) + n @ v_other
-            return approach_speed(after_momentum(h, closing, env), env.brake_accel, env.latency)
+            c = approach_speed(after_momentum(h, closing, env), env.brake_accel, env.latency)
+            # closing faster than allowed (a gust, a lagging response): ask for as much less again
+            return c - np.maximum(closing - c, 0.0)
 
         def level(states: Sequence[NeighbourState]) -> list[NeighbourState]:
             return [s for s in states if abs(float(s.position[2]) - p[2]) <= env.min_separation + env.vertical_clear]
