@@ -1,4 +1,9 @@
-"""The main job: `swarm-sil run` flies 5 drones through the default scenario as separate processes (PRC, and ERC)."""
+"""The main job: `swarm-sil run` flies 5 drones through the default scenario as separate processes (PRC);
+and a blind controller through it, kept from collisions by the safety filter.
+
+ERC, the baseline, flies as separate processes in test_companion_processes, test_companion_failsafes,
+test_companion_ardupilot and test_swarm_ctl (its own 5-drone SIL flight here cost a minute of the
+suite's budget)."""
 
 from __future__ import annotations
 
@@ -9,26 +14,22 @@ from pathlib import Path
 
 import pytest
 
+from companion.scenario import SCENARIO_DIR
 from sim_bridge.sil.truth import read_truth
 
 
 @pytest.mark.timeout(400)
-@pytest.mark.parametrize(
-    ("controller", "base"),
-    [(None, 23000), ("erc", 29000)],  # None: the default, PRC; ERC is the baseline
-)
-def test_default_scenario_five_drones_succeeds(tmp_path: Path, controller: str | None, base: int) -> None:
+def test_default_scenario_five_drones_succeeds(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    flags = [] if controller is None else ["--controller", controller]
     proc = subprocess.run(
-        [sys.executable, "-m", "sim_bridge.sil.cli", "run", "--out", str(out), *flags,
-         "--mavlink-base-port", str(base + 540), "--zenoh-base-port", str(base + 447)],
+        [sys.executable, "-m", "sim_bridge.sil.cli", "run", "--out", str(out),
+         "--mavlink-base-port", "23540", "--zenoh-base-port", "23447"],
         capture_output=True, text=True, timeout=380,
     )  # fmt: skip
     metrics = json.loads((out / "metrics.json").read_text())
     assert proc.returncode == 0, f"{metrics}\n{proc.stdout}\n{proc.stderr}"
     assert metrics["scenario"] == "thesis-passage-1" and metrics["drones"] == 5
-    assert metrics["controller"] == (controller or "prc")
+    assert metrics["controller"] == "prc"
     assert metrics["success"] is True and metrics["collisions"] == 0
     assert metrics["min_separation_m"] >= 0.4 and metrics["min_obstacle_clearance_m"] >= 0.0
     # started as swarm-ctl start would: once all five waited for it, every drone acknowledged it
@@ -70,8 +71,12 @@ def test_a_blind_controller_is_kept_from_collisions_by_the_safety_filter(tmp_pat
     """`straight` flies u_ref and ignores neighbours and walls (in-process it hits the walls of this passage);
     in the SIL each companion's safety filter keeps the bodies apart and off the walls."""
     out = tmp_path / "run"
+    scenario = tmp_path / "passage-1-to-the-narrow-end.toml"  # the goal just past the 1 m part (test time)
+    scenario.write_text(
+        (SCENARIO_DIR / "thesis-passage-1.toml").read_text().replace("goal_line = 22.0", "goal_line = 16.0")
+    )
     proc = subprocess.run(
-        [sys.executable, "-m", "sim_bridge.sil.cli", "run", "--out", str(out), "--controller", "straight",
+        [sys.executable, "-m", "sim_bridge.sil.cli", "run", str(scenario), "--out", str(out), "--controller", "straight",
          "--mavlink-base-port", "18540", "--zenoh-base-port", "18447"],
         capture_output=True, text=True, timeout=280,
     )  # fmt: skip
