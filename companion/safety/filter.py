@@ -111,16 +111,13 @@ class SafetyFilter:
         self._speed_b = np.full(SPEED_SIDES, -envelope.max_speed * math.cos(math.pi / SPEED_SIDES))
 
     def apply(self, obs: Observation, command: np.ndarray, silent: Sequence[NeighbourState] = ()) -> FilteredCommand:
-        env = self.env
         cmd = np.asarray(command, dtype=float).reshape(3)
         if not np.all(np.isfinite(cmd)):
             cmd = np.zeros(3)
         p = np.asarray(obs.position, dtype=float)
         rows, labels = self._barriers(obs, p, silent)
         v0 = cmd[:2]
-        bound = [labels[k] for k in np.flatnonzero(rows[0] @ v0 < rows[1] - 1e-6)] if len(labels) else []
-        if np.hypot(*v0) > env.max_speed:
-            bound.append("speed")
+        bound = [labels[k] for k in np.flatnonzero(rows[0] @ v0 < rows[1] - 1e-6)]  # the speed rows always there
         vxy = v0 if not bound else self._nearest(v0, *rows)
         vz, z_bound = self._vertical(float(cmd[2]), float(p[2]))
         if z_bound:

@@ -72,11 +72,13 @@ def _touchdown(track: TruthTrack, i: int, after: float) -> dict:
     }
 
 
-def _companion_failsafes(logs: Path, i: int, since: float) -> list[str]:
+def _companion_failsafes(logs: Path, n: int) -> list[tuple[float, str]]:
+    """(time, what) of every drone's failsafe phase changes, from the flight logs read once."""
     out = []
-    for r in read_flight_log(logs / f"drone-{i}-flight.jsonl"):
-        if r.get("kind") == "phase" and r.get("t", 0.0) >= since and r.get("phase") in COMPANION_FAILSAFES:
-            out.append(f"drone {i} {r['phase']}: {r.get('why', '')}".strip())
+    for i in range(n):
+        for r in read_flight_log(logs / f"drone-{i}-flight.jsonl"):
+            if r.get("kind") == "phase" and r.get("phase") in COMPANION_FAILSAFES:
+                out.append((r.get("t", 0.0), f"drone {i} {r['phase']}: {r.get('why', '')}".strip()))
     return out
 
 
@@ -107,6 +109,7 @@ def fault_outcome(
         and (progress(track, scenario.mission.u_ref)[:, flying].max(axis=0) >= scenario.mission.goal_line).all()
     )
     sim_events = _sim_events(logs)
+    failsafes = _companion_failsafes(logs, n)
     rows = []
     for f in faults:
         targets = f.targets(n)
@@ -115,7 +118,7 @@ def fault_outcome(
             rows.append({**row, "note": "the swarm never started"})
             continue
         begin = t0 + f.at_s
-        row["failsafes"] = [x for i in range(n) for x in _companion_failsafes(logs, i, begin)]  # any drone's
+        row["failsafes"] = [what for t, what in failsafes if t >= begin]  # any drone's
         row["autopilot_events"] = {i: sim_events.get(i, []) for i in targets if sim_events.get(i)}
         row["cross_track_drift_m"] = _drift(
             track, scenario, flying, begin, t0 + f.end_s if math.isfinite(f.end_s) else None

@@ -276,8 +276,9 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
     metrics["outcome"] = outcome
     metrics["start"] = start_info
     metrics["wall_time_s"] = round(time.monotonic() - started, 1)
-    metrics["realtime"] = realtime_summary(opt.out / "logs", n)
-    metrics["safety_filter"] = safety_summary(opt.out / "logs", n)
+    ticks = [_ticks(opt.out / "logs", i) for i in range(n)]  # each flight log parsed once, for both summaries
+    metrics["realtime"] = realtime_summary(opt.out / "logs", ticks)
+    metrics["safety_filter"] = safety_summary(ticks)
     if opt.faults:
         metrics["faults"] = fault_outcome(opt.faults, injector, track, sc, traces, opt.out / "logs")
     try:  # the plots must never cost the metrics
@@ -289,12 +290,12 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
     return metrics
 
 
-def mission_window(logs: Path, n: int, every: bool = True) -> tuple[float, float] | None:
+def mission_window(ticks: list[list[dict]], every: bool = True) -> tuple[float, float] | None:
     """Wall-clock times between which every drone (or, `every=False`, any drone) was in its mission phase
-    (their flight logs' ticks)."""
+    (their flight logs' ticks, one list per drone)."""
     firsts, lasts = [], []
-    for i in range(n):
-        ts = [r["t"] for r in _ticks(logs, i) if r.get("phase") == "mission"]
+    for tick in ticks:
+        ts = [r["t"] for r in tick if r.get("phase") == "mission"]
         if not ts:
             if every:
                 return None
@@ -311,25 +312,24 @@ def _ticks(logs: Path, i: int) -> list[dict]:
     return [r for r in read_flight_log(logs / f"drone-{i}-flight.jsonl") if r.get("kind") == "tick"]
 
 
-def safety_summary(logs: Path, n: int) -> dict:
+def safety_summary(ticks: list[list[dict]]) -> dict:
     """How often each drone's safety filter changed its controller's command, and which barriers it kept."""
     per_drone, kinds = [], collections.Counter()
-    for i in range(n):
-        acted = [r["filter"] for r in _ticks(logs, i) if r.get("filter")]
+    for tick in ticks:
+        acted = [r["filter"] for r in tick if r.get("filter")]
         per_drone.append(len(acted))
         kinds.update(b.split()[0] for bound in acted for b in bound)
     return {"interventions": sum(per_drone), "per_drone": per_drone, "barriers": dict(sorted(kinds.items()))}
 
 
-def realtime_summary(logs: Path, n: int) -> dict:
+def realtime_summary(logs: Path, per_drone: list[list[dict]]) -> dict:
     """Did the swarm keep real time: the companions' deadline misses and tick work (read + decide + send,
     from their flight logs) over the whole run and in the mission phase; the simulator's loop over the
     whole run and over its 10 s windows inside the window in which every drone flew its mission."""
     ticks = misses = mission_ticks = mission_misses = overruns = 0
     work_ms: list[float] = []
     worst = (0.0, -1)
-    for i in range(n):
-        tick = _ticks(logs, i)
+    for i, tick in enumerate(per_drone):
         mission = [r for r in tick if r.get("phase") == "mission"]
         drone_misses = tick[-1]["deadline_misses"] if tick else 0
         ticks, misses = ticks + len(tick), misses + drone_misses
@@ -362,7 +362,7 @@ def realtime_summary(logs: Path, n: int) -> dict:
             whole = json.loads(line.removeprefix("swarm-sim: loop "))
         elif line.startswith("swarm-sim: loop-window "):
             windows.append(json.loads(line.removeprefix("swarm-sim: loop-window ")))
-    span = mission_window(logs, n)
+    span = mission_window(per_drone)
     inside = [w for w in windows if span and w.get("ticks") and span[0] <= w["t"] - w["wall_s"] and w["t"] <= span[1]]
     mission_sim = None
     if inside:
@@ -381,7 +381,7 @@ def realtime_summary(logs: Path, n: int) -> dict:
         "sim": whole,
         "sim_mission": mission_sim,
         "mission_window": span,
-        "any_mission_window": mission_window(logs, n, every=False),
+        "any_mission_window": mission_window(per_drone, every=False),
     }
 
 
