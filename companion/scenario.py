@@ -14,6 +14,7 @@ import numpy as np
 from pydantic import Field, field_validator, model_validator
 
 from companion.control.formation import formation_offsets, nearest_slots
+from companion.errors import UserError
 from companion.mission import FormationSpec, MissionSpec, Vec2, VehicleSpec
 from companion.settings import KeyProblem, Strict, load_toml_model, parse_model
 
@@ -128,6 +129,20 @@ class Scenario(Strict):
         side = int(np.ceil(np.sqrt(n)))
         grid = [centre + MIN_START_GAP * np.array([i % side, i // side]) for i in range(n)]
         return np.array(grid) - (np.mean(grid, axis=0) - centre)
+
+
+def resolve_scenario(arg: str | None) -> Path:
+    """A scenario file, or the bundled scenario of that name (None: the default one)."""
+    if arg is None:
+        return DEFAULT_SCENARIO
+    path = Path(arg)
+    if path.exists():
+        return path
+    bundled = SCENARIO_DIR / f"{arg}.toml"
+    if bundled.exists():
+        return bundled
+    names = ", ".join(sorted(p.stem for p in SCENARIO_DIR.glob("*.toml")))
+    raise UserError(f"scenario {arg!r}: no such file or bundled scenario (bundled: {names})")
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -7,9 +7,9 @@ import math
 import numpy as np
 
 from companion.frames import GeoOrigin
-from sim_bridge.fleet import Fleet, Wind
-from sim_bridge.simulator import TICK_S
-from sim_bridge.vehicle import Result, Vehicle
+from sim_bridge.sim.fleet import Fleet, Wind
+from sim_bridge.sim.simulator import TICK_S
+from sim_bridge.sim.vehicle import Result, Vehicle
 
 GEO = GeoOrigin(47.397742, 8.545594, 488.0)
 

@@ -11,7 +11,7 @@ import tomli_w
 
 
 def start_sim(scenario: Path, vehicles: int, base_port: int, truth_log: Path | None = None) -> subprocess.Popen:
-    args = [sys.executable, "-m", "sim_bridge.sim_main", "--vehicles", str(vehicles), "--scenario", str(scenario),
+    args = [sys.executable, "-m", "sim_bridge.sim.main", "--vehicles", str(vehicles), "--scenario", str(scenario),
             "--base-port", str(base_port)]  # fmt: skip
     if truth_log is not None:
         args += ["--truth-log", str(truth_log)]

@@ -14,9 +14,9 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.frames import GeoOrigin
-from sim_bridge.lidar import Lidar
-from sim_bridge.mavlink_endpoint import VehicleEndpoint
-from sim_bridge.vehicle import Vehicle
+from sim_bridge.sim.lidar import Lidar
+from sim_bridge.sim.mavlink_endpoint import VehicleEndpoint
+from sim_bridge.sim.vehicle import Vehicle
 
 MAV = mavlink
 GEO = GeoOrigin(46.5, 6.6, 420.0)

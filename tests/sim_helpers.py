@@ -22,7 +22,7 @@ READY_TIMEOUT_S = 20.0
 
 def start_sim(tmp_path: Path, scenario: Path, vehicles: int, base_port: int, *extra: str) -> subprocess.Popen:
     """Start the simulator and wait for its ready line; stderr goes to tmp_path/sim-stderr.log."""
-    args = [sys.executable, "-m", "sim_bridge.sim_main", "--vehicles", str(vehicles), "--scenario", str(scenario),
+    args = [sys.executable, "-m", "sim_bridge.sim.main", "--vehicles", str(vehicles), "--scenario", str(scenario),
             "--base-port", str(base_port), *extra]  # fmt: skip
     err = (tmp_path / "sim-stderr.log").open("w")
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=err, text=True)

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from companion.bench.bad_input_table import MISTAKES, error_line, table
-from companion.bench.fuzz import check_one_line
+from sim_bridge.bench.bad_input_table import MISTAKES, error_line, table
+from sim_bridge.bench.fuzz import check_one_line
 
 README = Path(__file__).resolve().parent.parent / "README.md"
 BLOCK = re.compile(r"<!-- bad-input-table: swarm-companion bench bad-input -->\n(.*?)<!-- /bad-input-table -->", re.S)

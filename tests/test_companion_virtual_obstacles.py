@@ -16,8 +16,8 @@ import pytest
 
 from companion.geometry import distance_to_edges, inside_any, polygon_edges
 from companion.scenario import SCENARIO_DIR, load_scenario
+from sim_bridge.scoring.truth import read_truth
 from sim_bridge.sil.launcher import SilOptions, companion_config
-from sim_bridge.sil.truth import read_truth
 from tests.procs import start_companion, stop
 from tests.sim_helpers import start_sim
 

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from companion.control.erc import ErcController, ErcParams
 from companion.control.registry import CONTROLLERS, make_controller
-from sim_bridge.harness import fly, setups_for
+from sim_bridge.eval.harness import fly, setups_for
 from tests.controller_rig import nb, obs, scenario, wall
 
 PASSAGE = scenario("thesis-passage-1")
@@ -214,7 +214,7 @@ def test_command_is_always_finite_and_bounded(pos, vel, pts, nbrs, age):
 
 
 # -- closed loop: chapter 3's flights, with the multi-process SIL's latency --------------------
-# One flight per picture (seed sweeps are harness commands: `python -m sim_bridge.harness`).
+# One flight per picture (seed sweeps are harness commands: `python -m sim_bridge.eval.harness`).
 SIL_LAG = dict(neighbour_delay=2, command_delay=1)
 
 

@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.scenario import load_scenario
-from sim_bridge import evaluate
-from sim_bridge.eval_log import load_flight
+from companion.scenario import load_scenario, resolve_scenario
+from sim_bridge.eval import grid as evaluate
+from sim_bridge.eval.logged import load_flight
+from sim_bridge.scoring.metrics import score
 from sim_bridge.sil import cli
-from sim_bridge.sil.scoring import score
 
 # a short corridor (11 m to the goal from the start area, walls on both sides): the grid stays cheap
 CORRIDOR = """
@@ -160,7 +160,7 @@ def test_bad_flags_are_one_line_and_exit_2(flags, names, capsys, tmp_path):
 
 
 def test_the_jsbsim_plant_flies_the_simulators_vehicles():
-    scenario = load_scenario(cli.resolve_scenario("open-field"))
+    scenario = load_scenario(resolve_scenario("open-field"))
     row = evaluate.run_job(evaluate.Job(scenario, "erc", "jsbsim", 1, time_limit=8.0))
     m = row.metrics
     assert row.plant == "jsbsim" and not m["reached_goal"] and m["travel_time_s"] is None  # 8 s: not there yet

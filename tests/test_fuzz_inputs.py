@@ -19,7 +19,12 @@ import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from companion.bench.fuzz import (
+from companion.errors import UserError
+from companion.link.factory import dialect_named
+from companion.link.mavlink_link import MavlinkLink, mav
+from companion.link.obstacle_distance import obstacle_points
+from companion.scenario import SCENARIO_DIR, load_scenario
+from sim_bridge.bench.fuzz import (
     FIELD_DIR,
     ORIGIN,
     MavlinkReceiver,
@@ -27,12 +32,7 @@ from companion.bench.fuzz import (
     check_scenario_file,
     link_still_reads,
 )
-from companion.bench.mutate import BYTE_MUTATIONS, TREE_MUTATIONS, VALUES, eligible, mutate_bytes, mutate_tree
-from companion.errors import UserError
-from companion.link.dialect import dialect_named
-from companion.link.mavlink_link import MavlinkLink, mav
-from companion.link.obstacle_distance import obstacle_points
-from companion.scenario import SCENARIO_DIR, load_scenario
+from sim_bridge.bench.mutate import BYTE_MUTATIONS, TREE_MUTATIONS, VALUES, eligible, mutate_bytes, mutate_tree
 
 PORT = 11810  # 11810-11813: this file's UDP ports (the receiver, the link, the command's two)
 FAST = settings(deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -219,7 +219,7 @@ def test_a_saved_unit_direction_loads_unchanged(tmp_path: Path) -> None:
 @pytest.mark.timeout(120)
 def test_fuzz_command_prints_a_row_per_target() -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "companion.bench.fuzz", "--cases", "100", "--port", str(PORT + 2)],
+        [sys.executable, "-m", "sim_bridge.bench.fuzz", "--cases", "100", "--port", str(PORT + 2)],
         capture_output=True,
         text=True,
         timeout=110,

@@ -21,7 +21,7 @@ from companion.link import px4, signing
 from companion.link.mavlink_link import MavlinkLink
 from companion.scenario import SCENARIO_DIR, load_scenario
 from sim_bridge.sil.launcher import SilOptions, companion_config
-from sim_bridge.simulator import local_port_offset
+from sim_bridge.sim.simulator import local_port_offset
 from tests.procs import start_companion, stop
 from tests.sim_helpers import start_sim, stop_sim
 

@@ -16,7 +16,7 @@ from companion.control.registry import CONTROLLERS, make_controller
 from companion.control.types import NeighbourState, Observation, controller_setup
 from companion.mission import FormationSpec, MissionSpec, VehicleSpec
 from companion.scenario import load_scenario
-from sim_bridge.harness import fly
+from sim_bridge.eval.harness import fly
 
 MISSION = MissionSpec(direction=(1.0, 0.0), speed=1.0, altitude=5.0, goal_line=22.0)
 SETUP = controller_setup(0, 5, MISSION, FormationSpec(shape="pentagon", spacing=1.2), VehicleSpec(), 0.1)

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from companion.scenario import load_scenario
-from sim_bridge.harness import Flight, fly_many
+from sim_bridge.eval.harness import Flight, fly_many
 
 CONTROLLER = os.environ.get("SWARM_ACCEPTANCE_CONTROLLER", "prc")
 SCENARIOS = Path(__file__).resolve().parent.parent / "configs" / "scenarios"

@@ -11,7 +11,7 @@ from companion.control.types import NeighbourState, Observation
 from companion.geometry import polygon_edges, ray_distances
 from companion.safety.filter import SafetyEnvelope, SafetyFilter
 from companion.scenario import load_scenario
-from sim_bridge.harness import PLANT_MAX_ACCEL_XY, PLANT_MAX_ACCEL_Z, PLANT_TAU, fly, plant_step
+from sim_bridge.eval.harness import PLANT_MAX_ACCEL_XY, PLANT_MAX_ACCEL_Z, PLANT_TAU, fly, plant_step
 
 ENV = SafetyEnvelope()
 DT, SUB = 0.1, 10

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from companion.scenario import SCENARIO_DIR, load_scenario
-from sim_bridge.sil.scoring import ControllerTrace, score
-from sim_bridge.sil.truth import TruthTrack
+from sim_bridge.scoring.metrics import ControllerTrace, score
+from sim_bridge.scoring.truth import TruthTrack
 
 
 def _track(position: np.ndarray, dt: float = 0.05) -> TruthTrack:

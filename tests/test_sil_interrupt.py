@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from sim_bridge.sil.truth import read_truth
+from sim_bridge.scoring.truth import read_truth
 
 
 def _in_mission(log: Path) -> bool:

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from companion.scenario import SCENARIO_DIR
-from sim_bridge.sil.truth import read_truth
+from sim_bridge.scoring.truth import read_truth
 
 
 @pytest.mark.timeout(400)
@@ -54,7 +54,7 @@ def test_default_scenario_five_drones_succeeds(tmp_path: Path) -> None:
     progress = [line for line in proc.stdout.splitlines() if line.startswith("t ") and "min separation" in line]
     assert any("formation" in line for line in progress), proc.stdout
     # the flight report: every plot a non-empty PNG, each shown by index.html
-    from sim_bridge.report import PLOTS
+    from sim_bridge.scoring.report import PLOTS
 
     report = out / metrics["report"]
     page = report.read_text()

@@ -14,7 +14,7 @@ GOOD_MISSION = 'name = "x"\n[mission]\ndirection = [1.0, 0.0]\nspeed = 1.0\nalti
 
 def _run(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "sim_bridge.sim_main", *args], capture_output=True, text=True, timeout=30
+        [sys.executable, "-m", "sim_bridge.sim.main", *args], capture_output=True, text=True, timeout=30
     )
 
 

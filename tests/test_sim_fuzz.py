@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from companion.link import px4
-from sim_bridge.setpoint_decode import MAX_ACCEL, MAX_RANGE, MAX_SPEED
+from sim_bridge.sim.setpoint_decode import MAX_ACCEL, MAX_RANGE, MAX_SPEED
 from tests.protocol_rig import CLIENT_COMPID, CLIENT_SYSID, MAV, Rig, mavlink, of_kind
 
 BASE = 31000

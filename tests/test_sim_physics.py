@@ -8,10 +8,10 @@ import numpy as np
 
 from companion.scenario import SCENARIO_DIR, load_scenario
 from companion.settings import parse_model
-from sim_bridge.fleet import Wind
-from sim_bridge.setpoint import Target
-from sim_bridge.simulator import TICK_S, Simulator
-from sim_bridge.vehicle import Result
+from sim_bridge.sim.fleet import Wind
+from sim_bridge.sim.setpoint import Target
+from sim_bridge.sim.simulator import TICK_S, Simulator
+from sim_bridge.sim.vehicle import Result
 from tests.flight_rig import Rig
 
 

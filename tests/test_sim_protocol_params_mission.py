@@ -7,7 +7,7 @@ import struct
 
 import pytest
 
-from sim_bridge.params import INT, REAL, Params
+from sim_bridge.sim.params import INT, REAL, Params
 from tests.protocol_rig import MAV, Rig, of_kind
 
 BASE = 30300

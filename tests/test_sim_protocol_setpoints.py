@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from sim_bridge.setpoint_decode import MAX_ACCEL, MAX_SPEED
+from sim_bridge.sim.setpoint_decode import MAX_ACCEL, MAX_SPEED
 from tests.protocol_rig import GEO, HOME, MAV, Rig, mavlink
 
 BASE = 30000

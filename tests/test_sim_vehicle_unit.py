@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from sim_bridge.lidar import Lidar
-from sim_bridge.simulator import TICK_S
-from sim_bridge.vehicle import LandedState, Result, Vehicle
+from sim_bridge.sim.lidar import Lidar
+from sim_bridge.sim.simulator import TICK_S
+from sim_bridge.sim.vehicle import LandedState, Result, Vehicle
 from tests.flight_rig import Rig, heading_error
 
 

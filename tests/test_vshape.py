@@ -9,7 +9,7 @@ import pytest
 
 from companion.control.registry import CONTROLLERS, make_controller
 from companion.control.vshape import VshapeController, vshape_leader, wing_sides
-from sim_bridge.harness import fly, setups_for
+from sim_bridge.eval.harness import fly, setups_for
 from tests.controller_rig import nb, obs, scenario
 
 OPEN_V = scenario("open-field", shape="v")

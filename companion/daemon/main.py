@@ -63,15 +63,18 @@ def _check_config(argv: list[str]) -> int:
     return 0
 
 
-BENCHES = {"prc": "companion.bench.prc", "fuzz": "companion.bench.fuzz", "bad-input": "companion.bench.bad_input_table"}
+BENCH_GROUP = "swarm_companion.bench"  # entry points: the benchmarks ship with the tools (sim_bridge.bench), not here
 
 
 def _bench(argv: list[str]) -> int:
-    if not argv or argv[0] not in BENCHES:
-        raise UserError(f"bench: name one of {', '.join(BENCHES)} (e.g. swarm-companion bench prc)")
-    import importlib
+    """Run a benchmark registered under BENCH_GROUP: measuring the flight code is not the flight code's job."""
+    from importlib.metadata import entry_points
 
-    return importlib.import_module(BENCHES[argv[0]]).main(argv[1:])
+    benches = {ep.name: ep for ep in entry_points(group=BENCH_GROUP)}
+    if not argv or argv[0] not in benches:
+        names = ", ".join(sorted(benches)) or "none installed"
+        raise UserError(f"bench: name one of {names} (e.g. swarm-companion bench prc)")
+    return benches[argv[0]].load()(argv[1:])
 
 
 def main(argv: list[str] | None = None) -> None:

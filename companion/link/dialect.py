@@ -22,9 +22,3 @@ class Dialect:
     mode_name: Callable[[int], str]  # HEARTBEAT.custom_mode -> mode name
     set_mode_params: Callable[[str], tuple[float, float, float]]  # MAV_CMD_DO_SET_MODE params 1..3
     takeoff_param7: Callable[[float, float], float]  # (target AMSL, home AMSL) -> MAV_CMD_NAV_TAKEOFF param7
-
-
-def dialect_named(name: str) -> Dialect:
-    from companion.link import ardupilot, px4  # here, not at the top: both modules import `Dialect`
-
-    return {"px4": px4.DIALECT, "ardupilot": ardupilot.DIALECT}[name]

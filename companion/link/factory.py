@@ -6,12 +6,20 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from companion.errors import UserError
-from companion.link import signing
-from companion.link.dialect import dialect_named
+from companion.link import ardupilot, px4, signing
+from companion.link.dialect import Dialect
 from companion.link.mavlink_link import MavlinkLink
 
 if TYPE_CHECKING:
     from companion.link.mavsdk_link import MavsdkLink
+
+
+DIALECTS = {"px4": px4.DIALECT, "ardupilot": ardupilot.DIALECT}
+
+
+def dialect_named(name: str) -> Dialect:
+    """The dialect of `autopilot.dialect` (the config allows only these names)."""
+    return DIALECTS[name]
 
 
 def open_link(

@@ -13,7 +13,7 @@ successful flight, 1 on a failed one, 2 on bad input.
 (sim_bridge.sil.faults); `faults` flies the default scenario once per fault kind with PRC and
 prints one Markdown row per fault (a measurement: exit code 0 when the flights ran).
 
-`eval` flies a scenario x controller x seed grid in-process (sim_bridge.evaluate) and
+`eval` flies a scenario x controller x seed grid in-process (sim_bridge.eval.grid) and
 prints the thesis' Table 4.1 columns per cell. It is a measurement: exit code 0 when the
 grid ran, whatever the flights' success; 2 on bad input.
 """
@@ -28,23 +28,10 @@ from pathlib import Path
 from companion.control.registry import CONTROLLERS, FORMATION_CONTROLLERS
 from companion.errors import UserError, run_cli
 from companion.link import signing
-from companion.scenario import DEFAULT_SCENARIO, SCENARIO_DIR, load_scenario
+from companion.scenario import DEFAULT_SCENARIO, load_scenario, resolve_scenario
 from sim_bridge.sil.faults import EXAMPLES, KINDS, parse_faults
 
 DEFAULT_CONTROLLER = "prc"
-
-
-def resolve_scenario(arg: str | None) -> Path:
-    if arg is None:
-        return DEFAULT_SCENARIO
-    path = Path(arg)
-    if path.exists():
-        return path
-    bundled = SCENARIO_DIR / f"{arg}.toml"
-    if bundled.exists():
-        return bundled
-    names = ", ".join(sorted(p.stem for p in SCENARIO_DIR.glob("*.toml")))
-    raise UserError(f"scenario {arg!r}: no such file or bundled scenario (bundled: {names})")
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
@@ -150,7 +137,7 @@ def _progress_printer():
 def _main(argv: list[str] | None = None) -> int:
     args = _parse(argv)
     if args.command == "eval":
-        from sim_bridge.evaluate import main as evaluate
+        from sim_bridge.eval.grid import main as evaluate
 
         return evaluate(args)
     if args.command == "faults":

@@ -21,10 +21,10 @@ import numpy as np
 from companion.control.references import desired_position
 from companion.flight_records import read_flight_log
 from companion.scenario import Scenario
+from sim_bridge.scoring.metrics import ControllerTrace, pair_distances, progress, reference_gap
+from sim_bridge.scoring.truth import TruthTrack
 from sim_bridge.sil.faults import LEAVES_SWARM, Fault
 from sim_bridge.sil.inject import FaultInjector
-from sim_bridge.sil.scoring import ControllerTrace, pair_distances, progress, reference_gap
-from sim_bridge.sil.truth import TruthTrack
 
 RECOVERED_M = 1.0
 AIRBORNE_M = 1.0  # the minimum separation counts pairs both at least this high (not one flying over a wreck)

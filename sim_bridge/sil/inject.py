@@ -16,9 +16,9 @@ from collections.abc import Callable
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.operator.client import SwarmControl
-from sim_bridge.param_protocol import from_wire, to_wire
-from sim_bridge.params import Params
 from sim_bridge.sil.faults import COMPANION_KINDS, TURBULENCE, Fault
+from sim_bridge.sim.param_protocol import from_wire, to_wire
+from sim_bridge.sim.params import Params
 
 MAV = mavlink
 HOST = "127.0.0.1"

@@ -32,12 +32,7 @@ from companion.errors import UserError
 from companion.flight_records import read_flight_log
 from companion.operator.client import SwarmControl
 from companion.scenario import Scenario
-from sim_bridge.report import write_report
-from sim_bridge.sil.fault_outcome import fault_outcome
-from sim_bridge.sil.faults import COMPANION_KINDS, LEAVES_SWARM, SIM_KINDS, Fault
-from sim_bridge.sil.inject import FaultInjector, GroundStation
-from sim_bridge.sil.processes import ProcessGroup
-from sim_bridge.sil.scoring import (
+from sim_bridge.scoring.metrics import (
     collision_events,
     obstacle_clearance,
     pair_distances,
@@ -45,8 +40,13 @@ from sim_bridge.sil.scoring import (
     read_controller_trace,
     score,
 )
-from sim_bridge.sil.truth import TruthTail, read_truth, stack_rows
-from sim_bridge.simulator import local_port_offset
+from sim_bridge.scoring.report import write_report
+from sim_bridge.scoring.truth import TruthTail, read_truth, stack_rows
+from sim_bridge.sil.fault_outcome import fault_outcome
+from sim_bridge.sil.faults import COMPANION_KINDS, LEAVES_SWARM, SIM_KINDS, Fault
+from sim_bridge.sil.inject import FaultInjector, GroundStation
+from sim_bridge.sil.processes import ProcessGroup
+from sim_bridge.sim.simulator import local_port_offset
 
 SIM_READY_TIMEOUT_S = 30.0
 PROGRESS_S = 1.0  # how often the flight's progress is reported
@@ -244,7 +244,7 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
     try:
         sim = procs.start(
             "sim",
-            "sim_bridge.sim_main",
+            "sim_bridge.sim.main",
             ["--vehicles", str(n), "--scenario", str(scenario_copy), "--base-port", str(opt.mavlink_base_port),
              "--truth-log", str(truth_path), *sim_faults,
              *(["--signing-key", str(opt.signing_key)] if opt.signing_key else [])],

@@ -8,8 +8,8 @@ SIL run and an in-process flight give the same pictures:
 - solve_times.png: the histogram of the controllers' solve times, with p50 and p99.
 
 The pieces (`draw_trajectories`, `draw_solve_times`, `label_performance`, `html_page`) draw
-into a given axes or page, and the curves are `sim_bridge.eval_series.flight_series`, so
-the eval report (`sim_bridge.eval_report`) composes the same pictures across flights.
+into a given axes or page, and the curves are `sim_bridge.scoring.series.flight_series`, so
+the eval report (`sim_bridge.eval.report`) composes the same pictures across flights.
 """
 
 from __future__ import annotations
@@ -25,9 +25,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from companion.scenario import Scenario  # noqa: E402
-from sim_bridge.eval_series import flight_series, window  # noqa: E402
-from sim_bridge.sil.scoring import ControllerTrace  # noqa: E402
-from sim_bridge.sil.truth import TruthTrack  # noqa: E402
+from sim_bridge.scoring.metrics import ControllerTrace  # noqa: E402
+from sim_bridge.scoring.series import flight_series, window  # noqa: E402
+from sim_bridge.scoring.truth import TruthTrack  # noqa: E402
 
 SNAPSHOT_S = 5.0
 PLOTS = ("trajectories.png", "reconfiguration.png", "performance.png", "solve_times.png")

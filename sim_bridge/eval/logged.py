@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from companion.scenario import Scenario
-from sim_bridge.eval_series import Series
-from sim_bridge.sil.scoring import ControllerTrace, score
-from sim_bridge.sil.truth import TruthTrack
+from sim_bridge.scoring.metrics import ControllerTrace, score
+from sim_bridge.scoring.series import Series
+from sim_bridge.scoring.truth import TruthTrack
 
 
 @dataclass(frozen=True)

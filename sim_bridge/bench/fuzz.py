@@ -42,7 +42,17 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from companion.bench.mutate import (
+from companion.bus.wire import MAX_TRAJECTORY_LEN, StateMessage, WireError, decode_neighbour, encode_state
+from companion.daemon.config import load_config, resolved_toml
+from companion.daemon.runner import setup_of
+from companion.errors import UserError, run_cli
+from companion.frames import GeoOrigin
+from companion.link.factory import dialect_named
+from companion.link.mavlink_link import MavlinkLink, mav, mavutil
+from companion.link.obstacle_distance import obstacle_points
+from companion.link.telemetry import Telemetry
+from companion.scenario import SCENARIO_DIR, load_scenario
+from sim_bridge.bench.mutate import (
     ODD_FLOATS,
     TEXT_MUTATIONS,
     mutate_text,
@@ -51,16 +61,6 @@ from companion.bench.mutate import (
     random_mutated,
     random_tree_mutation,
 )
-from companion.bus.wire import MAX_TRAJECTORY_LEN, StateMessage, WireError, decode_neighbour, encode_state
-from companion.daemon.config import load_config, resolved_toml
-from companion.daemon.runner import setup_of
-from companion.errors import UserError, run_cli
-from companion.frames import GeoOrigin
-from companion.link.dialect import dialect_named
-from companion.link.mavlink_link import MavlinkLink, mav, mavutil
-from companion.link.obstacle_distance import obstacle_points
-from companion.link.telemetry import Telemetry
-from companion.scenario import SCENARIO_DIR, load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 FIELD_DIR = ROOT / "configs" / "field"

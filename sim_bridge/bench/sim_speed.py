@@ -22,9 +22,9 @@ import numpy as np
 
 from companion.errors import UserError
 from companion.scenario import SCENARIO_DIR, load_scenario
-from sim_bridge.fleet import PHYSICS_HZ
-from sim_bridge.simulator import TICK_S, Simulator
-from sim_bridge.vehicle import Result
+from sim_bridge.sim.fleet import PHYSICS_HZ
+from sim_bridge.sim.simulator import TICK_S, Simulator
+from sim_bridge.sim.vehicle import Result
 
 DEFAULT_COUNTS = (1, 10, 50)
 GOALS = {1: 100.0, 10: 10.0, 50: 2.0}  # issue 4's real-time factor goals

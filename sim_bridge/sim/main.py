@@ -1,7 +1,7 @@
 """`swarm-sim`: N simulated PX4 (or, --autopilot ardupilot, ArduPilot Copter) vehicles on the PX4 SITL
 ports, until SIGINT/SIGTERM or --duration.
 
-`swarm-sim bench [--vehicles N]` times the simulation loop instead (`sim_bridge.bench`).
+`swarm-sim bench [--vehicles N]` times the simulation loop instead (`sim_bridge.bench.sim_speed`).
 
 Prints one line `swarm-sim ready: N vehicles, ports A-B -> C-D` on stdout once every
 socket is bound, so a launcher can wait for it; events and the exit summary go to stderr, the
@@ -25,8 +25,8 @@ from companion.link import signing
 from companion.link.px4 import OFFBOARD_PORT_BASE
 from companion.scenario import DEFAULT_SCENARIO, load_scenario
 from companion.settings import validation_message
-from sim_bridge.personality import PERSONALITIES
-from sim_bridge.simulator import Simulator, local_port_offset
+from sim_bridge.sim.personality import PERSONALITIES
+from sim_bridge.sim.simulator import Simulator, local_port_offset
 
 
 class _Parser(argparse.ArgumentParser):
@@ -171,7 +171,7 @@ def _main(argv: list[str] | None = None) -> int:
 
 def main() -> None:
     if sys.argv[1:2] == ["bench"]:
-        from sim_bridge import bench
+        from sim_bridge.bench import sim_speed as bench
 
         run_cli(lambda: bench.main(sys.argv[2:]))
     run_cli(_main)

@@ -6,7 +6,7 @@ collective thrust. The attitude, rate and motor loops run inside JSBSim at the p
 plain float arithmetic on purpose: a numpy version over the whole fleet cost 270 us per
 tick for one vehicle (array overhead on 3-vectors) against about 15 us here, and still
 lost at 50 vehicles once the physics is counted. Gains and limits are the vehicle's PX4
-parameters (`sim_bridge.params`), read every tick so a PARAM_SET takes effect at once.
+parameters (`sim_bridge.sim.params`), read every tick so a PARAM_SET takes effect at once.
 Targets follow PX4's trajectory setpoint: NaN components are not set.
 """
 
@@ -16,8 +16,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from sim_bridge.params import Params
-from sim_bridge.setpoint import Target
+from sim_bridge.sim.params import Params
+from sim_bridge.sim.setpoint import Target
 
 GRAVITY = 9.80665
 

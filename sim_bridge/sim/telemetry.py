@@ -18,8 +18,8 @@ import math
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.frames import GeoOrigin, enu_to_ned
-from sim_bridge.lidar import INCREMENT_DEG, SECTORS, Lidar
-from sim_bridge.vehicle import Vehicle
+from sim_bridge.sim.lidar import INCREMENT_DEG, SECTORS, Lidar
+from sim_bridge.sim.vehicle import Vehicle
 
 MAV = mavlink
 _INT16 = 32767

@@ -81,7 +81,7 @@ class Params:
     thrust_max: float = _p("MPC_THR_MAX", 1.0, 0.0, 1.0)
     yaw_gain: float = _p("MC_YAW_P", 2.8, 0.0, 5.0)
     max_yaw_rate: float = _p("MPC_YAWRAUTO_MAX", math.radians(45.0), 0.0, math.radians(360.0), scale=_DEG)
-    # ArduPilot Copter personality (`sim_bridge.personality`); ArduPilot's names where it has them
+    # ArduPilot Copter personality (`sim_bridge.sim.personality`); ArduPilot's names where it has them
     guided_timeout_s: float = _ap("GUID_TIMEOUT", 3.0, 0.1, 5.0)  # GUIDED stops this long after the last setpoint
     initial_mode: int = _ap("INITIAL_MODE", 0, 0, 28, INT)  # Copter mode number entered when boot ends (STABILIZE)
     boot_s: float = _ap("SIM_BOOT_TIME", 3.0, 0.0, 60.0)  # ours: a mode set before this is overwritten

@@ -2,7 +2,7 @@
 
 This is PX4's commander and navigator: it decides what the vehicle should do and says it
 as a `Target` (PX4's trajectory setpoint) for the cascaded controller; the physics
-(`sim_bridge.fleet`) flies it and writes the resulting `BodyState` back. Modelled:
+(`sim_bridge.sim.fleet`) flies it and writes the resulting `BodyState` back. Modelled:
 arming checks, auto-disarm (COM_DISARM_PRFLT, COM_DISARM_LAND), takeoff to an
 AMSL-derived height then Hold, Land with disarm on touchdown (then Hold, a mode that
 allows arming again, as PX4's user-mode intention does after a landing), a simple RTL,
@@ -12,7 +12,7 @@ Mode names are the ones of `companion.link.px4`, so the encoding into
 HEARTBEAT.custom_mode has one implementation. `update(now)` runs on an explicit clock,
 so the state machine is unit-testable without real time.
 
-A `Personality` (`sim_bridge.personality`) makes the same commander an ArduPilot Copter:
+A `Personality` (`sim_bridge.sim.personality`) makes the same commander an ArduPilot Copter:
 `mode` stays the behaviour (PX4's names), `autopilot_mode` is what HEARTBEAT reports,
 and a few hooks below (marked "personality") apply ArduPilot's GUIDED and boot rules.
 
@@ -30,10 +30,10 @@ from enum import IntEnum
 import numpy as np
 
 from companion.frames import enu_to_ned
-from sim_bridge.battery import Battery
-from sim_bridge.params import Params
-from sim_bridge.personality import PX4, Personality
-from sim_bridge.setpoint import Target
+from sim_bridge.sim.battery import Battery
+from sim_bridge.sim.params import Params
+from sim_bridge.sim.personality import PX4, Personality
+from sim_bridge.sim.setpoint import Target
 
 GROUND_Z = 0.0  # the ground plane of the shared frame
 MOTORS = 4

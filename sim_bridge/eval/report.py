@@ -1,7 +1,7 @@
 """The eval report: OUT/report/index.html with the table and plots that compare the controllers.
 
-Drawn from the flight logs (`sim_bridge.eval_log`) with the run report's pieces
-(`sim_bridge.report`) and the scoring's own series, so a curve and its table cell come
+Drawn from the flight logs (`sim_bridge.eval.logged`) with the run report's pieces
+(`sim_bridge.scoring.report`) and the scoring's own series, so a curve and its table cell come
 from one computation:
 - performance-<scenario>[-n<drones>].png (thesis Fig. 4.5): speed, order Phi and formation
   error over mission time, one line per controller: the mean over seeds of each flight's
@@ -21,10 +21,18 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_bridge.eval_log import LoggedFlight, file_safe, load_flight, load_series
-from sim_bridge.eval_series import Series, window
-from sim_bridge.report import SNAPSHOT_S, draw_solve_times, draw_trajectories, html_page, label_performance, plt, save
-from sim_bridge.sil.scoring import ERROR_STEP_S
+from sim_bridge.eval.logged import LoggedFlight, file_safe, load_flight, load_series
+from sim_bridge.scoring.metrics import ERROR_STEP_S
+from sim_bridge.scoring.report import (
+    SNAPSHOT_S,
+    draw_solve_times,
+    draw_trajectories,
+    html_page,
+    label_performance,
+    plt,
+    save,
+)
+from sim_bridge.scoring.series import Series, window
 
 LINESTYLES = ("-", "--", ":", "-.")
 

@@ -32,7 +32,7 @@ from companion.control.references import swarm_references
 from companion.flight_records import read_flight_log
 from companion.geometry import distance_to_edges, inside_any, polygon_edges
 from companion.scenario import Scenario
-from sim_bridge.sil.truth import TruthTrack
+from sim_bridge.scoring.truth import TruthTrack
 
 MOVING_MPS = 0.05
 ERROR_STEP_S = 0.1

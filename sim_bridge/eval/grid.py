@@ -3,7 +3,7 @@
 The thesis' Table 4.1 columns (success rate, mean order, mean speed, mean formation
 error, acceleration cost) plus the steady formation error, worst separation and
 clearance, travel time and solve time, per (scenario, controller, plant, drones) cell.
-Every flight is a plant's closed loop (`sim_bridge.harness.fly` for the point masses:
+Every flight is a plant's closed loop (`sim_bridge.eval.harness.fly` for the point masses:
 the same controllers by registry name, the same scenario files, lockstep, faster than
 real time) scored by the SIL's scoring, so a cell here and a `swarm-sil run` disagree
 only by the plant and the transport. `--drones` flies every scenario at each size
@@ -12,13 +12,13 @@ only by the plant and the transport. `--drones` flies every scenario at each siz
 Plants (`PLANTS`, each a function (scenario, controller, seed, time_limit, name) ->
 `LoggedFlight`): "ideal" is the harness' double integrator with tau = 0 (velocity =
 command), "lagged" its first-order lag (`harness.PLANT_TAU`, bounded acceleration),
-"jsbsim" the simulator's own vehicles in lockstep (`sim_bridge.eval_jsbsim`). Each
+"jsbsim" the simulator's own vehicles in lockstep (`sim_bridge.eval.jsbsim_plant`). Each
 ends at the goal, stalled (`harness.StallWatch`) or at the time limit.
 
 Outputs in OUT: `flights.csv` (one row per flight, written as flights finish so an
 interrupted grid keeps them, rewritten in grid order at the end), `flights/*.npz` (each
-flight's log, `sim_bridge.eval_log`: the row is recomputable from it), `table.csv` and
-`table.md` (one row per cell), `report/` (`sim_bridge.eval_report`). Cell values, each
+flight's log, `sim_bridge.eval.logged`: the row is recomputable from it), `table.csv` and
+`table.md` (one row per cell), `report/` (`sim_bridge.eval.report`). Cell values, each
 recomputable from flights.csv: success k/n; means over flights of order, speed, the
 formation errors and acceleration cost (flights where the metric is defined); travel
 time mean over successful flights; min separation and clearance the worst flight's;
@@ -43,9 +43,9 @@ import numpy as np
 from companion.control.registry import make_controller
 from companion.errors import UserError
 from companion.scenario import Scenario, load_scenario
-from sim_bridge.eval_log import LoggedFlight, flight_name, save_flight
-from sim_bridge.eval_series import flight_series
-from sim_bridge.harness import PLANT_TAU, _single_thread, fly, setups_for
+from sim_bridge.eval.harness import PLANT_TAU, _single_thread, fly, setups_for
+from sim_bridge.eval.logged import LoggedFlight, flight_name, save_flight
+from sim_bridge.scoring.series import flight_series
 
 DEFAULT_SCENARIOS = ("thesis-passage-1", "thesis-passage-2")
 DEFAULT_SEEDS = "1-10"
@@ -68,7 +68,7 @@ FLIGHT_COLUMNS = (
     "scenario", "controller", "plant", "drones", "seed", "ended", *METRIC_KEYS,
     "solve_ms_p50", "solve_ms_p99", "wall_s", "cpu_s", "log",
 )  # fmt: skip
-FLIGHTS_DIR = "flights"  # OUT/flights/<name>.npz, one per flight (sim_bridge.eval_log)
+FLIGHTS_DIR = "flights"  # OUT/flights/<name>.npz, one per flight (sim_bridge.eval.logged)
 MEAN_KEYS = ("mean_order", "mean_speed_mps", "mean_formation_error_m", "steady_formation_error_m", "acceleration_cost")
 CELL_COLUMNS = (
     "scenario",
@@ -149,7 +149,7 @@ def _point_mass(tau: float) -> Callable[..., LoggedFlight]:
 
 
 def _jsbsim(scenario: Scenario, controller: str, seed: int, time_limit: float | None, name: str) -> LoggedFlight:
-    from sim_bridge.eval_jsbsim import fly_jsbsim  # JSBSim loads only for this plant
+    from sim_bridge.eval.jsbsim_plant import fly_jsbsim  # JSBSim loads only for this plant
 
     return fly_jsbsim(scenario, controller, seed, time_limit, plant=name)
 
@@ -350,7 +350,7 @@ class Grid:
 def resolve(args) -> Grid:
     """The grid from the eval flags; UserError names the bad flag."""
     from companion.control.registry import CONTROLLERS, FORMATION_CONTROLLERS
-    from sim_bridge.sil.cli import resolve_scenario
+    from companion.scenario import resolve_scenario
 
     names = _names(args.scenarios) if args.scenarios is not None else list(DEFAULT_SCENARIOS)
     if not names:
@@ -401,7 +401,7 @@ def _progress(i: int, total: int, row: FlightRow, sweep: bool) -> str:
 
 def main(args) -> int:
     """Run the grid; write the flight logs, the CSVs, table.md and the report; print the table. 0 when it ran."""
-    from sim_bridge.eval_report import write_eval_report  # matplotlib loads only here
+    from sim_bridge.eval.report import write_eval_report  # matplotlib loads only here
 
     grid = resolve(args)
     out = args.out or Path("runs") / f"eval-{time.strftime('%Y%m%d-%H%M%S')}"

@@ -26,8 +26,8 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.frames import GeoOrigin, ned_to_enu
-from sim_bridge.setpoint import Target
-from sim_bridge.vehicle import Vehicle
+from sim_bridge.sim.setpoint import Target
+from sim_bridge.sim.vehicle import Vehicle
 
 MAV = mavlink
 FORCE_SET = MAV.POSITION_TARGET_TYPEMASK_FORCE_SET

@@ -8,10 +8,10 @@ simulator's stream set (position, local position, attitude at 20 Hz, extended sy
 MAVSDK sends HEARTBEAT itself). The publisher runs in a child process so its CPU time,
 RSS and threads are MAVSDK's alone; this process receives with plain sockets and
 pymavlink, answers with a GCS heartbeat like a companion, and counts what arrives.
-The existing pymavlink path (`sim_bridge.telemetry.Telemetry` producers + `MAVLink.send`)
+The existing pymavlink path (`sim_bridge.sim.telemetry.Telemetry` producers + `MAVLink.send`)
 is timed per message for comparison.
 
-    .venv/bin/python -m sim_bridge.bench_mavsdk_servers --vehicles 1 10 50
+    .venv/bin/python -m sim_bridge.bench.mavsdk_servers --vehicles 1 10 50
 
 One line per N, then one JSON object with every number.
 """
@@ -71,7 +71,7 @@ def _publisher(ports: list[int], duration: float, out: mp.Queue) -> None:
         VtolState,
     )
 
-    from sim_bridge.params import Params
+    from sim_bridge.sim.params import Params
 
     errors: Counter[str] = Counter()
 
@@ -267,10 +267,10 @@ def run_mavsdk_case(n: int, duration: float) -> dict:
 def pymavlink_cost(repeats: int = 2000) -> dict:
     """Per-message CPU of `Telemetry` producer + `MAVLink.send` over a UDP socket, and the per-vehicle load."""
     from companion.frames import GeoOrigin
-    from sim_bridge.lidar import Lidar
-    from sim_bridge.mavlink_endpoint import DEFAULT_INTERVALS
-    from sim_bridge.telemetry import Telemetry
-    from sim_bridge.vehicle import Vehicle
+    from sim_bridge.sim.lidar import Lidar
+    from sim_bridge.sim.mavlink_endpoint import DEFAULT_INTERVALS
+    from sim_bridge.sim.telemetry import Telemetry
+    from sim_bridge.sim.vehicle import Vehicle
 
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))

@@ -23,14 +23,14 @@ from companion.errors import UserError
 from companion.frames import GeoOrigin
 from companion.link.px4 import VEHICLE_PORT_OFFSET
 from companion.scenario import Scenario
-from sim_bridge.collisions import Contact, ContactDetector
-from sim_bridge.fleet import Fleet, Wind
-from sim_bridge.lidar import Lidar
-from sim_bridge.mavlink_endpoint import VehicleEndpoint
-from sim_bridge.params import Params
-from sim_bridge.personality import PX4, Personality
-from sim_bridge.truth_log import TruthLog
-from sim_bridge.vehicle import Vehicle
+from sim_bridge.sim.collisions import Contact, ContactDetector
+from sim_bridge.sim.fleet import Fleet, Wind
+from sim_bridge.sim.lidar import Lidar
+from sim_bridge.sim.mavlink_endpoint import VehicleEndpoint
+from sim_bridge.sim.params import Params
+from sim_bridge.sim.personality import PX4, Personality
+from sim_bridge.sim.truth_log import TruthLog
+from sim_bridge.sim.vehicle import Vehicle
 
 TICK_S = 0.02
 

@@ -12,8 +12,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.scenario import Scenario
-from sim_bridge.sil.scoring import ControllerTrace, formation_error_series, mission_window, order_series, reference_gap
-from sim_bridge.sil.truth import TruthTrack
+from sim_bridge.scoring.metrics import (
+    ControllerTrace,
+    formation_error_series,
+    mission_window,
+    order_series,
+    reference_gap,
+)
+from sim_bridge.scoring.truth import TruthTrack
 
 
 def window(track: TruthTrack, scenario: Scenario) -> tuple[int, int, float]:

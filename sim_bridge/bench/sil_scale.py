@@ -1,6 +1,6 @@
 """How large a swarm the full multi-process SIL carries at real time on this machine.
 
-    python -m sim_bridge.sil.bench_scale --drones 5,10,20,30,50 [--controller prc] [--scenario open-field]
+    python -m sim_bridge.bench.sil_scale --drones 5,10,20,30,50 [--controller prc] [--scenario open-field]
 
 Each N is one real `swarm-sil run` (the simulator and N companion processes, real sockets),
 one after the other. The numbers come from the run itself: deadline misses and tick times
@@ -31,8 +31,7 @@ from pathlib import Path
 import tomli_w
 
 from companion.errors import UserError, run_cli
-from companion.scenario import load_scenario
-from sim_bridge.sil.cli import resolve_scenario
+from companion.scenario import load_scenario, resolve_scenario
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 PAGE = os.sysconf("SC_PAGE_SIZE")
@@ -69,7 +68,7 @@ def _role(pid: int) -> str:
     except OSError:
         return "gone"
     text = b" ".join(cmd).decode(errors="replace")
-    if "sim_bridge.sim_main" in text:
+    if "sim_bridge.sim.main" in text:
         return "sim"
     if "companion.daemon.main" in text:
         return "companion"
@@ -260,7 +259,7 @@ def _breakdown(n: int, threads: dict[tuple[str, str], float], top: int = 12) -> 
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog="python -m sim_bridge.sil.bench_scale", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m sim_bridge.bench.sil_scale", description=__doc__.split("\n\n")[0])
     ap.add_argument("--drones", default="5,10,20,30,50", help="comma-separated swarm sizes (default %(default)s)")
     ap.add_argument("--controller", default="prc")
     ap.add_argument("--scenario", default="open-field")

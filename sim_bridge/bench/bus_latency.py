@@ -1,6 +1,6 @@
 """Benchmark: an N-drone SwarmBus mesh on loopback (latency and loss), then a 2-session flood (throughput).
 
-`python -m companion.bus.bench_latency [--sessions 10] [--rate 20] [--seconds 10] [--port 27600] [--horizon 15]`
+`python -m sim_bridge.bench.bus_latency [--sessions 10] [--rate 20] [--seconds 10] [--port 27600] [--horizon 15]`
 
 Latency phase: N SwarmBus sessions in this one process, each listening on
 tcp/127.0.0.1:<port+i> and connecting to all the others (as the SIL wires them),

@@ -1,8 +1,8 @@
 """The "jsbsim" plant of `swarm-sil eval`: the simulator's vehicles, flown in-process on a lockstep clock.
 
-The point-mass plants of `sim_bridge.harness` say how a controller flies an idealised
+The point-mass plants of `sim_bridge.eval.harness` say how a controller flies an idealised
 vehicle; this one flies the vehicles `swarm-sim` serves (a JSBSim quadrotor each under
-the PX4-like commander and position loop, `sim_bridge.fleet` / `vehicle`), without
+the PX4-like commander and position loop, `sim_bridge.sim.fleet` / `vehicle`), without
 MAVLink or Zenoh: arm and take off to the mission altitude, stream zero velocity for
 PX4's offboard admission, switch to offboard, then the harness' control loop (10 Hz,
 own true state, ray-cast lidar, neighbours one tick late) sends velocity setpoints.
@@ -21,13 +21,13 @@ from companion.control.types import Observation
 from companion.frames import GeoOrigin
 from companion.geometry import polygon_edges
 from companion.scenario import Scenario
-from sim_bridge.eval_log import LoggedFlight
-from sim_bridge.fleet import Fleet, Wind
-from sim_bridge.harness import StallWatch, _state, cast_rays, setups_for, with_seed
-from sim_bridge.sil.scoring import ControllerTrace
-from sim_bridge.sil.truth import TruthTrack
-from sim_bridge.simulator import TICK_S
-from sim_bridge.vehicle import Result, Vehicle
+from sim_bridge.eval.harness import StallWatch, _state, cast_rays, setups_for, with_seed
+from sim_bridge.eval.logged import LoggedFlight
+from sim_bridge.scoring.metrics import ControllerTrace
+from sim_bridge.scoring.truth import TruthTrack
+from sim_bridge.sim.fleet import Fleet, Wind
+from sim_bridge.sim.simulator import TICK_S
+from sim_bridge.sim.vehicle import Result, Vehicle
 
 GEO = GeoOrigin(47.397742, 8.545594, 488.0)  # any origin: the flight is scored in ENU
 DT = 0.1  # control period, s (5 physics ticks)

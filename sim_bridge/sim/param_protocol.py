@@ -22,7 +22,7 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim_bridge.params import INT, Params
+from sim_bridge.sim.params import INT, Params
 
 MAV = mavlink
 KINDS = ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET")

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from companion.errors import UserError
-from sim_bridge.vehicle import Vehicle
+from sim_bridge.sim.vehicle import Vehicle
 
 COLUMNS = ("t", "id", "x", "y", "z", "vx", "vy", "vz", "mode", "armed")
 PERIOD_S = 0.05

@@ -20,8 +20,8 @@ import jsbsim
 import numpy as np
 
 from companion.frames import GeoOrigin
-from sim_bridge.flight_control import AttitudeCommand, PositionControl
-from sim_bridge.vehicle import MOTORS, Vehicle
+from sim_bridge.sim.flight_control import AttitudeCommand, PositionControl
+from sim_bridge.sim.vehicle import MOTORS, Vehicle
 
 PHYSICS_HZ = 250.0
 MODEL_ROOT = Path(__file__).resolve().parent / "jsbsim"

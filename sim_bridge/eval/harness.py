@@ -1,7 +1,7 @@
 """In-process closed loop: N controllers, a point-mass plant and a ray-cast lidar, no sockets.
 
 For tests and benchmarks: the same controllers (by registry name) and the same scoring
-(`sim_bridge.sil.scoring.score`) as the multi-process SIL, at a fraction of its cost.
+(`sim_bridge.scoring.metrics.score`) as the multi-process SIL, at a fraction of its cost.
 
 - Plant: per drone a double integrator whose velocity tracks the commanded velocity
   first-order (time constant `tau`, horizontal / vertical acceleration bounded: roughly
@@ -45,7 +45,7 @@ from companion.control.types import ControllerSetup, Decision, NeighbourState, O
 from companion.geometry import polygon_edges
 from companion.safety.filter import SafetyEnvelope, SafetyFilter
 from companion.scenario import Scenario, load_scenario
-from sim_bridge.sil.scoring import (
+from sim_bridge.scoring.metrics import (
     STEADY_REFORM_S,
     STEADY_SETTLE_S,
     ControllerTrace,
@@ -54,7 +54,7 @@ from sim_bridge.sil.scoring import (
     pair_distances,
     score,
 )
-from sim_bridge.sil.truth import TruthTrack
+from sim_bridge.scoring.truth import TruthTrack
 
 PLANT_TAU = 0.3  # s, velocity tracking time constant of the lagged plant
 PLANT_MAX_ACCEL_XY = 3.0  # m/s^2
@@ -441,9 +441,9 @@ def main(argv: list[str] | None = None) -> None:
 
     from companion.control.registry import CONTROLLERS
     from companion.errors import UserError, run_cli
-    from sim_bridge.sil.cli import resolve_scenario
+    from companion.scenario import resolve_scenario
 
-    ap = argparse.ArgumentParser(prog="python -m sim_bridge.harness", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m sim_bridge.eval.harness", description=__doc__.split("\n")[0])
     ap.add_argument("scenario", help="scenario file or bundled scenario name")
     ap.add_argument("--controller", default="erc", help=f"registry name ({', '.join(CONTROLLERS)})")
     ap.add_argument("--params", default="{}", help="controller parameters as JSON")

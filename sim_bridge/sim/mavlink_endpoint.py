@@ -42,10 +42,10 @@ from pymavlink.dialects.v20 import common as mavlink
 from companion.errors import UserError
 from companion.frames import GeoOrigin
 from companion.link import px4, signing
-from sim_bridge import mission_protocol, param_protocol, setpoint_decode
-from sim_bridge.lidar import Lidar
-from sim_bridge.telemetry import Telemetry
-from sim_bridge.vehicle import Result, Vehicle
+from sim_bridge.sim import mission_protocol, param_protocol, setpoint_decode
+from sim_bridge.sim.lidar import Lidar
+from sim_bridge.sim.telemetry import Telemetry
+from sim_bridge.sim.vehicle import Result, Vehicle
 
 MAV = mavlink
 HOST = "127.0.0.1"
