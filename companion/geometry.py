@@ -6,6 +6,8 @@ one implementation of "how far is that wall".
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 
@@ -69,3 +71,18 @@ def inside_any(points: np.ndarray, polygons: list[np.ndarray]) -> np.ndarray:
             xint = xa + (y - ya) * (xb - xa) / (yb - ya)
         res |= (np.sum(crosses & (x < xint), axis=1) % 2) == 1
     return res
+
+
+def polygon_problem(poly: Sequence[Sequence[float]] | np.ndarray, area: bool = True) -> str | None:
+    """What is wrong with a closed polygon: too few vertices, non-finite numbers, (metres) no area."""
+    if len(poly) < 3:
+        return "a polygon needs at least 3 [x, y] vertices"
+    a = np.array(poly, dtype=float)
+    if not np.all(np.isfinite(a)):
+        return "vertices must be finite numbers"
+    if not area:
+        return None
+    x, y = a[:, 0], a[:, 1]
+    if abs(0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))) < 1e-6:
+        return "the polygon has no area (are the vertices all on one line?)"
+    return None

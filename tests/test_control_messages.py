@@ -23,7 +23,7 @@ from companion.bus.control_messages import (
     encode,
     new_command,
 )
-from companion.daemon.lifecycle import Phase, operator_verdict
+from companion.flight.lifecycle import Phase, operator_verdict
 
 SWARM = "alpha"
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.daemon.failsafes import BRAKE, Failsafes, SafetyLimits
+from companion.flight.failsafes import BRAKE, Failsafes, SafetyLimits
 
 FENCE = np.array([[-10.0, -10.0], [10.0, -10.0], [10.0, 10.0], [-10.0, 10.0]])
 LIMITS = SafetyLimits(FENCE, 1.0, 20.0, 20.0, "rtl", "hold", 2.0)

@@ -11,7 +11,8 @@ from companion.control.erc import ErcController
 from companion.geometry import polygon_edges, ray_distances
 from companion.scenario import ObstacleSpec, load_scenario
 from sim_bridge.eval import harness
-from sim_bridge.eval.harness import cast_rays, fly, fly_many, plant_step
+from sim_bridge.eval.harness import fly, fly_many, plant_step
+from sim_bridge.eval.loop import cast_rays
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
 OPEN = load_scenario(SCENARIOS / "open-field.toml")

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.control.types import NeighbourState, Observation
+from companion.flight.settings import SafetySection
 from companion.geometry import polygon_edges, ray_distances
 from companion.safety.filter import SafetyEnvelope, SafetyFilter
 from companion.scenario import load_scenario
@@ -103,10 +104,10 @@ def test_speed_altitude_band_and_a_non_finite_command_are_bounded():
 def test_formation_flight_passes_nearly_untouched_and_a_blind_controller_is_kept_off_walls():
     """ERC flies passage 1 as without the filter; `straight`, which ignores everything, hits the walls
     without it and nothing with it."""
-    formation = fly(PASSAGE, "erc", seed=1, safety=ENV)
+    formation = fly(PASSAGE, "erc", seed=1)  # the evaluation's drones fly with the filter, as SIL drones do
     assert formation.done and formation.filtered.mean() < 0.1
-    blind = fly(PASSAGE, "straight", seed=1, time_limit=40.0)
-    assert blind.min_clearance() < 0.0
-    kept = fly(PASSAGE, "straight", seed=1, time_limit=40.0, safety=ENV)
+    blind = fly(PASSAGE, "straight", seed=1, time_limit=40.0, safety=SafetySection(filter=False))
+    assert blind.min_clearance() < 0.0 and not blind.filtered.any()
+    kept = fly(PASSAGE, "straight", seed=1, time_limit=40.0)
     assert kept.min_clearance() > 0.0 and kept.min_separation() > 2 * ENV.radius
     assert kept.filtered.any()

@@ -29,8 +29,9 @@ from pydantic import AfterValidator, Field, PrivateAttr, ValidationInfo, field_v
 
 from companion.bus.faults import FaultsSection
 from companion.errors import UserError
+from companion.flight.settings import FlightSection, SafetySection
 from companion.frames import GeoOrigin
-from companion.geometry import inside_any
+from companion.geometry import inside_any, polygon_problem
 from companion.mission import FormationSpec, MissionSpec, Vec2, VehicleSpec
 from companion.scenario import OriginSpec
 from companion.settings import KeyProblem, Strict, load_toml_model, parse_model, read_toml
@@ -231,68 +232,9 @@ class ControllerSection(Strict):
         return self
 
 
-class FlightSection(Strict):
-    autostart: bool = Field(default=False, description="arm and fly at once, without waiting for a start")
-    at_goal: Literal["hold", "land"] = "hold"
-    takeoff_timeout_s: float = Field(default=30.0, gt=0.0)
-
-
 class ObstaclesSection(Strict):
     autopilot: bool = Field(default=True, description="OBSTACLE_DISTANCE from the autopilot (its range sensor)")
     virtual_file: ConfigPath | None = Field(default=None, description="TOML or JSON file of virtual obstacle polygons")
-
-
-def _polygon_problem(poly: list[Vec2] | np.ndarray, area: bool = True) -> str | None:
-    """What is wrong with a closed polygon: too few vertices, non-finite numbers, (metres) no area."""
-    if len(poly) < 3:
-        return "a polygon needs at least 3 [x, y] vertices"
-    a = np.array(poly, dtype=float)
-    if not np.all(np.isfinite(a)):
-        return "vertices must be finite numbers"
-    if not area:
-        return None
-    x, y = a[:, 0], a[:, 1]
-    if abs(0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))) < 1e-6:
-        return "the polygon has no area (are the vertices all on one line?)"
-    return None
-
-
-class SafetySection(Strict):
-    geofence: list[Vec2] | None = Field(default=None, description="polygon, shared-frame ENU metres")
-    min_altitude_m: float = Field(default=1.0, ge=0.0, le=500.0)
-    max_altitude_m: float = Field(default=120.0, gt=0.0, le=500.0)
-    max_speed_mps: float = Field(default=5.0, gt=0.0, le=20.0)
-    min_separation_m: float = Field(default=0.5, gt=0.0, le=50.0, description="centre to centre")
-    battery_min_pct: float = Field(default=20.0, ge=0.0, le=100.0)
-    on_low_battery: Literal["land", "rtl"] = "land"
-    on_neighbours_lost: Literal["hold", "continue"] = "hold"
-    controller_fail_hold_s: float = Field(default=1.0, ge=0.0, le=10.0, description="brake this long, then hold")
-    # the safety filter (companion/safety/filter.py) every mission command passes
-    filter: bool = Field(default=True, description="false only for flight tests of a controller alone")
-    obstacle_margin_m: float = Field(default=0.05, ge=0.0, le=10.0, description="kept beyond the radius from walls")
-    brake_accel_mps2: float = Field(default=2.0, gt=0.0, le=20.0, description="the braking the filter counts on")
-    response_s: float = Field(default=0.3, gt=0.0, le=5.0, description="the vehicle's velocity time constant")
-    dead_time_s: float = Field(default=0.15, ge=0.0, le=5.0, description="a tick and the link")
-    max_vertical_speed_mps: float = Field(default=1.5, gt=0.0, le=10.0)
-    silent_growth_mps: float = Field(default=0.5, ge=0.0, le=20.0, description="a silent drone's disc grows so")
-    silent_max_growth_m: float = Field(default=1.5, ge=0.0, le=50.0, description="... up to this")
-    silent_forget_s: float = Field(default=30.0, ge=0.0, le=600.0, description="a silent drone is kept so long")
-
-    @field_validator("geofence")
-    @classmethod
-    def _fence(cls, v: list[Vec2] | None) -> list[Vec2] | None:
-        if v is not None and (problem := _polygon_problem(v)):
-            raise ValueError(problem)
-        return v
-
-    @model_validator(mode="after")
-    def _altitudes(self) -> SafetySection:
-        if self.min_altitude_m >= self.max_altitude_m:
-            raise KeyProblem(
-                "min_altitude_m",
-                f"{self.min_altitude_m:g} m is not below safety.max_altitude_m = {self.max_altitude_m:g} m",
-            )
-        return self
 
 
 class LogSection(Strict):
@@ -334,6 +276,11 @@ class CompanionConfig(Strict):
 
     @model_validator(mode="after")
     def _consistent(self) -> CompanionConfig:
+        self.check_consistent()
+        return self
+
+    def check_consistent(self) -> None:
+        """The cross-checks between sections (KeyProblem names the key); also run on an operator's replan."""
         if self.drone_id >= self.swarm.size:
             raise KeyProblem(
                 "drone_id",
@@ -378,7 +325,6 @@ class CompanionConfig(Strict):
                 "safety.geofence",
                 "excludes the swarm origin (0, 0), where the swarm starts (the polygon must contain it)",
             )
-        return self
 
 
 # --- virtual obstacles ---------------------------------------------------------------------
@@ -393,7 +339,7 @@ class VirtualObstacle(Strict):
     @field_validator("polygon")
     @classmethod
     def _polygon(cls, v: list[Vec2]) -> list[Vec2]:
-        if problem := _polygon_problem(v, area=False):  # the area once in metres, after the frame conversion
+        if problem := polygon_problem(v, area=False):  # the area once in metres, after the frame conversion
             raise ValueError(problem)
         return v
 
@@ -443,7 +389,7 @@ def load_virtual_obstacles(cfg: CompanionConfig) -> list[np.ndarray]:
                     f"{where}: {d / 1000.0:.1f} km from the swarm origin (allowed: within"
                     f" {VIRTUAL_RANGE_M / 1000.0:g} km; is the origin right, are lat and lon swapped?)"
                 )
-        if problem := _polygon_problem(np.array(pts)):
+        if problem := polygon_problem(np.array(pts)):
             raise UserError(f"{path}: obstacles.{i}.polygon: {problem}")
         polygons.append(np.array(pts))
     return polygons

@@ -66,7 +66,7 @@ METRIC_KEYS = (
 )
 FLIGHT_COLUMNS = (
     "scenario", "controller", "plant", "drones", "seed", "ended", *METRIC_KEYS,
-    "solve_ms_p50", "solve_ms_p99", "wall_s", "cpu_s", "log",
+    "interventions", "solve_ms_p50", "solve_ms_p99", "wall_s", "cpu_s", "log",
 )  # fmt: skip
 FLIGHTS_DIR = "flights"  # OUT/flights/<name>.npz, one per flight (sim_bridge.eval.logged)
 MEAN_KEYS = ("mean_order", "mean_speed_mps", "mean_formation_error_m", "steady_formation_error_m", "acceleration_cost")
@@ -82,6 +82,7 @@ CELL_COLUMNS = (
     "min_separation_m",
     "min_obstacle_clearance_m",
     "travel_time_s",
+    "interventions",
     "solve_ms_p50",
     "solve_ms_p99",
 )
@@ -100,6 +101,7 @@ MD_COLUMNS = {
     "min_separation_m": ("min sep [m]", "{:.3f}"),
     "min_obstacle_clearance_m": ("min clearance [m]", "{:.3f}"),
     "travel_time_s": ("travel [s]", "{:.1f}"),
+    "interventions": ("filter acted [ticks/flight]", "{:.1f}"),
     "solve_ms_p50": ("solve p50 [ms]", "{:.2f}"),
     "solve_ms_p99": ("solve p99 [ms]", "{:.2f}"),
 }
@@ -116,6 +118,7 @@ class FlightRow:
     seed: int
     ended: str  # "goal", "stalled" or "time limit"
     metrics: dict  # METRIC_KEYS from the SIL's scoring; None where undefined
+    interventions: int  # drone-ticks on which the safety filter changed the command
     solve_ms_p50: float
     solve_ms_p99: float
     wall_s: float
@@ -131,6 +134,7 @@ class FlightRow:
             "seed": self.seed,
             "ended": self.ended,
             **{k: self.metrics.get(k) for k in METRIC_KEYS},
+            "interventions": self.interventions,
             "solve_ms_p50": self.solve_ms_p50,
             "solve_ms_p99": self.solve_ms_p99,
             "wall_s": self.wall_s,
@@ -197,6 +201,7 @@ def run_job(job: Job) -> FlightRow:
         job.seed,
         flight.ended,
         {k: m.get(k) for k in METRIC_KEYS},
+        flight.interventions(),
         float(np.percentile(solve_ms, 50)),
         float(np.percentile(solve_ms, 99)),
         time.perf_counter() - t0,
@@ -274,6 +279,7 @@ def aggregate(rows: list[dict]) -> list[dict]:
                 "min_separation_m": _over((r["min_separation_m"] for r in rs), min),
                 "min_obstacle_clearance_m": _over((r["min_obstacle_clearance_m"] for r in rs), min),
                 "travel_time_s": _over((r["travel_time_s"] for r in ok), np.mean),
+                "interventions": _over((r["interventions"] for r in rs), np.mean),
                 "solve_ms_p50": _over((r["solve_ms_p50"] for r in rs), np.median),
                 "solve_ms_p99": _over((r["solve_ms_p99"] for r in rs), max),
             }
@@ -394,7 +400,8 @@ def _progress(i: int, total: int, row: FlightRow, sweep: bool) -> str:
     return (
         f"[{i:>{len(str(total))}}/{total}] {outcome} {row.scenario}{size} {row.controller} seed {row.seed}"
         f" ({row.ended}): travel {f('travel_time_s', '{:.1f}')} s, min sep {f('min_separation_m', '{:.2f}')} m, "
-        f"clearance {f('min_obstacle_clearance_m', '{:.2f}')} m, solve p50 {row.solve_ms_p50:.2f} ms "
+        f"clearance {f('min_obstacle_clearance_m', '{:.2f}')} m, filter acted {row.interventions}, "
+        f"solve p50 {row.solve_ms_p50:.2f} ms "
         f"({row.wall_s:.1f} s, CPU {row.cpu_s:.1f} s)"
     )
 

@@ -1,24 +1,22 @@
-"""In-process closed loop: N controllers, a point-mass plant and a ray-cast lidar, no sockets.
+"""In-process closed loop: N drones' flight cores, a point-mass plant and a ray-cast lidar, no sockets.
 
-For tests and benchmarks: the same controllers (by registry name) and the same scoring
-(`sim_bridge.scoring.metrics.score`) as the multi-process SIL, at a fraction of its cost.
+For tests and benchmarks: the same flight core as the daemon (`companion.flight.core`: controller
+by registry name, its fallbacks, failsafes, safety filter, command bounds), driven by the
+evaluation loop (`sim_bridge.eval.loop`), and the same scoring (`sim_bridge.scoring.metrics.score`)
+as the multi-process SIL, at a fraction of its cost.
 
 - Plant: per drone a double integrator whose velocity tracks the commanded velocity
   first-order (time constant `tau`, horizontal / vertical acceleration bounded: roughly
   what the simulator's JSBSim vehicle under its PX4-like velocity loop does), integrated in
   `substeps` per control period; `tau = 0` is the ideal plant (velocity = command at once,
-  no acceleration bound).
-- Control at 1/dt (10 Hz): every drone decides from its own true state, the range points
-  of `n_rays` beams ray-cast against the scenario (optional Gaussian range noise), and
-  the NeighbourStates its neighbours built from their Decisions `neighbour_delay` ticks
-  earlier (the bus latency). Commands can take effect `command_delay` ticks late.
-- With `safety` (a SafetyEnvelope), every command passes the daemon's safety filter
-  (companion.safety) before the plant, as in the SIL; `Flight.filtered` says when it acted.
-- Stops `goal_margin_s` after every drone passed the goal line ("goal"), when the swarm
-  has stalled (`StallWatch`: the rearmost drone advanced less than `stall_margin_m` along
-  u_ref in the last `stall_window_s`; "stalled"), or at `time_limit` ("time limit").
-  `Flight.ended` says which. A stall ends the flight as not reaching the goal: a grid's
-  failed flights cost seconds instead of the whole timeout.
+  no acceleration bound). The drones start in the air, in the mission; a drone its core
+  hands to the autopilot (a failsafe, the goal's hold) brakes to a hover.
+- Control at 1/dt (10 Hz), as `sim_bridge.eval.loop` describes; commands can take effect
+  `command_delay` ticks late.
+- `safety`: the drones' `[safety]` section (default: a SIL drone's, the safety filter on);
+  `Flight.filtered` says when the filter changed a command.
+- Stops as the loop says; `Flight.ended` says why. A stall ends the flight as not reaching
+  the goal: a grid's failed flights cost seconds instead of the whole timeout.
 - Deterministic for a given seed: `seed` sets the scenario's start positions
   (swarm.seed) and the range-noise generator.
 
@@ -41,10 +39,13 @@ import numpy as np
 
 from companion.control.references import swarm_references
 from companion.control.registry import make_controller
-from companion.control.types import ControllerSetup, Decision, NeighbourState, Observation, controller_setup
-from companion.geometry import polygon_edges
-from companion.safety.filter import SafetyEnvelope, SafetyFilter
+from companion.control.types import ControllerSetup, controller_setup
+from companion.flight.core import Answer, FlightCore
+from companion.flight.lifecycle import Phase, Want
+from companion.flight.settings import FlightSection, FlightSettings, SafetySection, flight_settings
+from companion.flight.state import FlightMode, VehicleState
 from companion.scenario import Scenario, load_scenario
+from sim_bridge.eval.loop import STALL_MARGIN_M, STALL_WINDOW_S, StallWatch, SwarmRun, fly_loop
 from sim_bridge.scoring.metrics import (
     STEADY_REFORM_S,
     STEADY_SETTLE_S,
@@ -59,8 +60,6 @@ from sim_bridge.scoring.truth import TruthTrack
 PLANT_TAU = 0.3  # s, velocity tracking time constant of the lagged plant
 PLANT_MAX_ACCEL_XY = 3.0  # m/s^2
 PLANT_MAX_ACCEL_Z = 4.0
-STALL_WINDOW_S = 20.0  # simulated s; None in fly() turns the stall detector off
-STALL_MARGIN_M = 0.5  # progress the rearmost drone must make within the window (v_ref 1 m/s covers 20 m)
 
 
 def with_seed(scenario: Scenario, seed: int) -> Scenario:
@@ -73,32 +72,6 @@ def setups_for(scenario: Scenario, dt: float = 0.1) -> list[ControllerSetup]:
     return [
         controller_setup(i, n, scenario.mission, scenario.planned_formation(), scenario.vehicle, dt) for i in range(n)
     ]
-
-
-def cast_rays(
-    origins: np.ndarray, angles: np.ndarray, edges: tuple[np.ndarray, np.ndarray], max_range: float
-) -> np.ndarray:
-    """(N, R) range from each of N origins along each ENU angle to the first edge; inf beyond max_range.
-
-    `companion.geometry.ray_distances` for all drones in one numpy pass (the harness'
-    hot loop), the same segment-intersection formula.
-    """
-    a, b = edges
-    out = np.full((len(origins), len(angles)), np.inf)
-    if len(a) == 0:
-        return out
-    d = np.column_stack([np.cos(angles), np.sin(angles)])  # (R, 2)
-    e = b - a  # (E, 2)
-    w = a[None, :, :] - origins[:, None, :2]  # (N, E, 2)
-    den = d[:, None, 0] * e[None, :, 1] - d[:, None, 1] * e[None, :, 0]  # (R, E)
-    ok = np.abs(den) > 1e-12
-    inv = np.where(ok, 1.0 / np.where(ok, den, 1.0), 0.0)
-    we = w[..., 0] * e[None, :, 1] - w[..., 1] * e[None, :, 0]  # (N, E)
-    t = we[:, None, :] * inv[None]  # (N, R, E)
-    s = (w[:, None, :, 0] * d[None, :, None, 1] - w[:, None, :, 1] * d[None, :, None, 0]) * inv[None]
-    hit = ok[None] & (t >= 0.0) & (s >= 0.0) & (s <= 1.0)
-    t = np.where(hit, t, np.inf).min(axis=2)
-    return np.where(t <= max_range, t, out)
 
 
 @dataclass
@@ -121,8 +94,42 @@ class Flight:
     filtered: np.ndarray  # (K, N) bool: the safety filter changed the controller's command
     done: bool  # every drone passed the goal line
     ended: str  # why the flight stopped: "goal", "stalled" or "time limit"
+    run: SwarmRun  # every drone's tick records and events, as its flight log would have them
     wall_time_s: float = 0.0
     _metrics: dict | None = field(default=None, repr=False)
+
+    @classmethod
+    def of(cls, scenario: Scenario, controller: str, track: TruthTrack, run: SwarmRun, wall_s: float) -> Flight:
+        """The flight's per-tick arrays, from the drones' tick records."""
+        recs = run.records
+
+        def grid(get, dtype=float) -> np.ndarray:
+            return np.array([[get(r) for r in row] for row in recs], dtype=dtype)
+
+        def width(r) -> float:
+            w = r.diag.get("width")
+            return float(w) if w is not None and w >= 0.0 else math.nan
+
+        return cls(
+            scenario=scenario,
+            controller=controller,
+            track=track,
+            traces=run.traces(),
+            t=run.t,
+            positions=grid(lambda r: r.p),
+            velocities=grid(lambda r: r.v),
+            modes=grid(lambda r: r.ctl_mode, str),
+            kappas=grid(lambda r: r.kappa),
+            widths=grid(width),
+            solve_times=grid(lambda r: r.solve_ms * 1e-3),
+            statuses=grid(lambda r: r.status, str),
+            commands=grid(lambda r: r.cmd if r.cmd is not None else np.zeros(3)),
+            filtered=grid(lambda r: r.filter is not None, bool),
+            done=run.done,
+            ended=run.ended,
+            run=run,
+            wall_time_s=wall_s,
+        )
 
     def metrics(self) -> dict:
         """The SIL's metrics for this flight (one scoring implementation), computed once."""
@@ -182,33 +189,52 @@ class Flight:
         return float(self.formation_errors()[mask].mean()) if mask.any() else math.nan
 
 
-class StallWatch:
-    """Says when a swarm stopped advancing: its rearmost drone (the one the goal waits for)
-    gained less than `margin_m` along u_ref over the last `window_s`.
-
-    Net progress over a sliding window, so a swarm that backs off and comes forward again
-    within the window (a shrink, a queue at a choke) is not cut short. At 1 m/s a flight
-    that would succeed covers the margin in half a second, so the defaults (0.5 m in 20 s)
-    only end swarms that are stuck. Fed every control tick; window_s None never stalls.
-    """
-
-    def __init__(self, u_ref: np.ndarray, window_s: float | None = STALL_WINDOW_S, margin_m: float = STALL_MARGIN_M):
-        self.u_ref, self.window_s, self.margin_m = np.asarray(u_ref, dtype=float), window_s, margin_m
-        self._past: deque[tuple[float, float]] = deque()  # (t, rearmost progress), the oldest at or before t - window
-
-    def stalled(self, t: float, positions: np.ndarray) -> bool:
-        if self.window_s is None:
-            return False
-        rear = float((positions[:, :2] @ self.u_ref).min())
-        self._past.append((t, rear))
-        while len(self._past) > 1 and self._past[1][0] <= t - self.window_s + 1e-9:
-            self._past.popleft()
-        t_old, rear_old = self._past[0]
-        return t_old <= t - self.window_s + 1e-9 and rear - rear_old < self.margin_m
+def eval_settings(scenario: Scenario, setup: ControllerSetup, safety: SafetySection | None = None) -> FlightSettings:
+    """A drone's flight settings in an evaluation: a SIL drone's (the `[flight]` and `[safety]` defaults, the
+    safety filter on unless `safety` turns it off), flying at once (autostart)."""
+    return flight_settings(setup, scenario.mission.goal_line, FlightSection(autostart=True), safety or SafetySection())
 
 
-def _state(i: int, t: float, p: np.ndarray, v: np.ndarray, d: Decision) -> NeighbourState:
-    return NeighbourState(i, t, p, v, d.mode, d.kappa, d.trajectory, d.trajectory_dt)
+class PointMasses:
+    """The harness' plant: N double integrators (see the module docstring) with an autopilot each that flies
+    offboard setpoints and, in any other mode (a failsafe's hold or land, the goal's hold), brakes to a hover."""
+
+    def __init__(self, start: np.ndarray, dt: float, tau: float, a_xy: float, a_z: float, substeps: int, delay: int):
+        n = len(start)
+        self.pos, self.vel = start.astype(float), np.zeros((n, 3))
+        self.modes = [FlightMode.OFFBOARD] * n
+        self.h, self.substeps = dt / substeps, substeps
+        self.tau, self.a_xy, self.a_z, self.delay = tau, a_xy, a_z, delay
+        self._pending: deque[np.ndarray] = deque()
+        self._applied = np.zeros((n, 3))
+        self.samples_p, self.samples_v = [self.pos.copy()], [self.vel.copy()]
+
+    def vehicle(self, i: int, now: float) -> VehicleState:
+        mode = self.modes[i]
+        return VehicleState(now, mode, mode.value, True, True, self.pos[i].copy(), self.vel[i].copy())
+
+    def carry_out(self, i: int, want: Want, now: float) -> Answer:
+        if want.kind == "set_mode" and want.mode is not None:
+            self.modes[i] = want.mode
+        elif want.kind == "land":
+            self.modes[i] = FlightMode.LAND
+        return Answer(0, True, "ACCEPTED")
+
+    def setpoints(self, commands: list[np.ndarray | None], now: float) -> None:
+        cmds = np.array(
+            [
+                c if c is not None and m == FlightMode.OFFBOARD else np.zeros(3)
+                for c, m in zip(commands, self.modes, strict=True)
+            ]
+        )
+        self._pending.append(cmds)
+        self._applied = self._pending.popleft() if len(self._pending) > self.delay else np.zeros_like(cmds)
+
+    def run_until(self, t: float) -> None:
+        for _ in range(self.substeps):
+            self.pos, self.vel = plant_step(self.pos, self.vel, self._applied, self.h, self.tau, self.a_xy, self.a_z)
+            self.samples_p.append(self.pos)
+            self.samples_v.append(self.vel)
 
 
 def fly(
@@ -230,7 +256,7 @@ def fly(
     goal_margin_s: float = 0.5,
     stall_window_s: float | None = STALL_WINDOW_S,
     stall_margin_m: float = STALL_MARGIN_M,
-    safety: SafetyEnvelope | None = None,
+    safety: SafetySection | None = None,
 ) -> Flight:
     """Fly `scenario` with one `controller` (registry name, params) per drone; see the module docstring."""
     if neighbour_delay < 1 or command_delay < 0 or substeps < 1 or dt <= 0.0:
@@ -238,122 +264,37 @@ def fly(
     wall0 = time.perf_counter()
     if seed is not None:
         scenario = with_seed(scenario, seed)
-    rng = np.random.default_rng(scenario.swarm.seed)
-    ctrls = [make_controller(controller, s, params) for s in setups_for(scenario, dt)]
-    n = len(ctrls)
-    u_ref, goal = scenario.mission.u_ref, scenario.mission.goal_line
-    edges = polygon_edges(scenario.polygons())
-    angles = np.linspace(0.0, 2.0 * np.pi, n_rays, endpoint=False)
-    dirs = np.column_stack([np.cos(angles), np.sin(angles)])
-    sensing = scenario.vehicle.sensing_range
-    h = dt / substeps
-
-    pos = np.column_stack([scenario.start_positions(), np.full(n, scenario.mission.altitude)])
-    vel = np.zeros((n, 3))
-    limit = scenario.mission.timeout_s if time_limit is None else time_limit
-    ticks = int(round(limit / dt)) + 1
-    margin_ticks = int(math.ceil(goal_margin_s / dt))
-
-    # preallocated logs; trimmed to the flown length at the end
-    samples_p = np.empty((ticks * substeps + 1, n, 3))
-    samples_v = np.empty_like(samples_p)
-    samples_p[0], samples_v[0] = pos, vel
-    tick_p, tick_v = np.empty((ticks, n, 3)), np.empty((ticks, n, 3))
-    cmds_log = np.zeros((ticks, n, 3))
-    filtered = np.zeros((ticks, n), dtype=bool)
-    guard = SafetyFilter(safety) if safety is not None else None
-    kappas, widths, solve = np.empty((ticks, n)), np.full((ticks, n), np.nan), np.empty((ticks, n))
-    modes = np.empty((ticks, n), dtype=object)
-    statuses = np.empty((ticks, n), dtype=object)
-    d_ref: list[float | None] = [None] * n
-
-    published: list[list[NeighbourState]] = []  # the last neighbour_delay ticks' states, oldest first
-    pending: list[np.ndarray] = []  # commands not yet applied
-    crossed_at: int | None = None
-    stall = StallWatch(u_ref, stall_window_s, stall_margin_m)
-    ended = "time limit"
-    k = 0
-    for k in range(ticks):
-        t = k * dt
-        seen = published[0] if len(published) == neighbour_delay else []
-        ranges = cast_rays(pos, angles, edges, sensing)
-        if range_noise > 0.0:
-            ranges = ranges + rng.normal(0.0, range_noise, ranges.shape)
-        now: list[NeighbourState] = []
-        cmds = np.zeros((n, 3))
-        for i, ctrl in enumerate(ctrls):
-            hit = np.isfinite(ranges[i])
-            pts = pos[i, :2] + ranges[i, hit, None] * dirs[hit]
-            p_i, v_i = pos[i].copy(), vel[i].copy()
-            obs = Observation(t, p_i, v_i, tuple(s for s in seen if s.drone_id != i), pts)
-            dec = ctrl.decide(obs)
-            cmds[i] = dec.velocity
-            if guard is not None:
-                kept = guard.apply(obs, dec.velocity)
-                cmds[i], filtered[k, i] = kept.velocity, kept.intervened
-            now.append(_state(i, t, p_i, v_i, dec))
-            modes[k, i], kappas[k, i], statuses[k, i], solve[k, i] = dec.mode, dec.kappa, dec.status, dec.solve_time_s
-            w = dec.diagnostics.get("width")
-            if w is not None and w >= 0.0:
-                widths[k, i] = w
-            if d_ref[i] is None:
-                d_ref[i] = dec.diagnostics.get("d_ref")
-        published.append(now)
-        if len(published) > neighbour_delay:
-            published.pop(0)
-        tick_p[k], tick_v[k], cmds_log[k] = pos, vel, cmds
-
-        if crossed_at is None and np.all(pos[:, :2] @ u_ref >= goal):
-            crossed_at = k
-        if crossed_at is not None and k - crossed_at >= margin_ticks:
-            ended = "goal"
-            break
-        if crossed_at is None and stall.stalled(t, pos):
-            ended = "stalled"
-            break
-        if k == ticks - 1:
-            ended = "goal" if crossed_at is not None else "time limit"
-            break
-        pending.append(cmds)
-        applied = pending.pop(0) if len(pending) > command_delay else np.zeros((n, 3))
-        base = k * substeps
-        for j in range(1, substeps + 1):
-            pos, vel = plant_step(pos, vel, applied, h, tau, max_accel, max_accel_z)
-            samples_p[base + j], samples_v[base + j] = pos, vel
-    K = k + 1
+    setups = setups_for(scenario, dt)
+    cores = [
+        FlightCore(eval_settings(scenario, s, safety), make_controller(controller, s, params), phase=Phase.MISSION)
+        for s in setups
+    ]
+    n = len(cores)
+    start = np.column_stack([scenario.start_positions(), np.full(n, scenario.mission.altitude)])
+    plant = PointMasses(start, dt, tau, max_accel, max_accel_z, substeps, command_delay)
+    run = fly_loop(
+        scenario,
+        cores,
+        plant,
+        dt,
+        n_rays=n_rays,
+        range_noise=range_noise,
+        rng=np.random.default_rng(scenario.swarm.seed),
+        neighbour_delay=neighbour_delay,
+        time_limit=scenario.mission.timeout_s if time_limit is None else time_limit,
+        goal_margin_s=goal_margin_s,
+        stall=StallWatch(scenario.mission.u_ref, stall_window_s, stall_margin_m),
+    )
+    K = len(run.t)
     S = (K - 1) * substeps + 1
-    t_samples = np.arange(S) * h
     track = TruthTrack(
-        t=t_samples,
-        position=samples_p[:S],
-        velocity=samples_v[:S],
+        t=np.arange(S) * plant.h,
+        position=np.array(plant.samples_p[:S]),
+        velocity=np.array(plant.samples_v[:S]),
         mode=np.full((S, n), "offboard", dtype=object),
         armed=np.ones((S, n), dtype=bool),
     )
-    t_ticks = np.arange(K) * dt
-    traces = [
-        ControllerTrace(t_ticks, kappas[:K, i].copy(), modes[:K, i] == "tailgating", d_ref[i], solve[:K, i] * 1e3)
-        for i in range(n)
-    ]
-    return Flight(
-        scenario=scenario,
-        controller=controller,
-        track=track,
-        traces=traces,
-        t=t_ticks,
-        positions=tick_p[:K],
-        velocities=tick_v[:K],
-        modes=modes[:K].astype(str),
-        kappas=kappas[:K],
-        widths=widths[:K],
-        solve_times=solve[:K],
-        statuses=statuses[:K].astype(str),
-        commands=cmds_log[:K],
-        filtered=filtered[:K],
-        done=crossed_at is not None,
-        ended=ended,
-        wall_time_s=time.perf_counter() - wall0,
-    )
+    return Flight.of(scenario, controller, track, run, time.perf_counter() - wall0)
 
 
 def plant_step(

@@ -45,6 +45,10 @@ class LoggedFlight:
         """The SIL's scoring of this flight, as the eval row was computed."""
         return score(self.track, self.scenario, self.controller, list(self.traces), tau=self.dt)
 
+    def interventions(self) -> int:
+        """Ticks, over all drones, on which the safety filter changed the command."""
+        return int(sum(int(tr.filtered.sum()) for tr in self.traces if tr.filtered is not None))
+
     def solve_ms(self) -> np.ndarray:
         """Every controller's solve time of every tick, ms."""
         parts = [tr.solve_ms for tr in self.traces if tr.solve_ms is not None]
@@ -83,6 +87,7 @@ def save_flight(path: Path, f: LoggedFlight, series: Series) -> None:
         tailgating=np.column_stack([tr.tailgating for tr in f.traces]),
         solve_ms=np.column_stack([_solve(tr) for tr in f.traces]),
         d_ref=np.array([np.nan if tr.d_ref is None else tr.d_ref for tr in f.traces]),
+        filtered=np.column_stack([_filtered(tr) for tr in f.traces]),
         **{f"series_{k}": getattr(series, k).astype(np.float32) for k in Series.FIELDS},
     )
 
@@ -97,6 +102,10 @@ def _solve(tr: ControllerTrace) -> np.ndarray:
     return tr.solve_ms if tr.solve_ms is not None else np.full(len(tr.t), np.nan)
 
 
+def _filtered(tr: ControllerTrace) -> np.ndarray:
+    return tr.filtered if tr.filtered is not None else np.zeros(len(tr.t), dtype=bool)
+
+
 def load_flight(path: Path) -> LoggedFlight:
     with np.load(path, allow_pickle=False) as z:
         meta = json.loads(str(z["meta"]))
@@ -104,6 +113,7 @@ def load_flight(path: Path) -> LoggedFlight:
             t=z["t"], position=z["position"], velocity=z["velocity"], mode=z["mode"].astype(object), armed=z["armed"]
         )
         t, kappa, tail, solve, d_ref = z["tick_t"], z["kappa"], z["tailgating"], z["solve_ms"], z["d_ref"]
+        filtered = z["filtered"]
         traces = [
             ControllerTrace(
                 t,
@@ -111,6 +121,7 @@ def load_flight(path: Path) -> LoggedFlight:
                 tail[:, i],
                 None if np.isnan(d_ref[i]) else float(d_ref[i]),
                 None if np.isnan(solve[:, i]).all() else solve[:, i],
+                filtered[:, i],
             )
             for i in range(kappa.shape[1])
         ]

@@ -49,6 +49,7 @@ class ControllerTrace:
     tailgating: np.ndarray  # bool
     d_ref: float | None  # the controller's single-file gap, if it reported one
     solve_ms: np.ndarray | None = None  # the controller's solve time per tick, for the report
+    filtered: np.ndarray | None = None  # bool per tick: the safety filter changed the command
 
     def at(self, t: float) -> tuple[float, bool] | None:
         k = int(np.searchsorted(self.t, t, side="right")) - 1
@@ -58,7 +59,7 @@ class ControllerTrace:
 
 
 def read_controller_trace(path: Path) -> ControllerTrace | None:
-    ts, ks, tg, sv = [], [], [], []
+    ts, ks, tg, sv, fl = [], [], [], [], []
     d_ref = None
     for rec in read_flight_log(path):
         if rec.get("kind") == "tick" and rec.get("phase") == "mission":
@@ -66,10 +67,11 @@ def read_controller_trace(path: Path) -> ControllerTrace | None:
             ks.append(rec.get("kappa") or 0.0)
             tg.append(rec.get("ctl_mode") == "tailgating")
             sv.append(rec.get("solve_ms") or 0.0)
+            fl.append(rec.get("filter") is not None)
             d_ref = (rec.get("diag") or {}).get("d_ref", d_ref)
     if not ts:
         return None
-    return ControllerTrace(np.array(ts), np.array(ks), np.array(tg), d_ref, np.array(sv))
+    return ControllerTrace(np.array(ts), np.array(ks), np.array(tg), d_ref, np.array(sv), np.array(fl))
 
 
 def progress(track: TruthTrack, u_ref: np.ndarray) -> np.ndarray:

@@ -56,7 +56,7 @@ PROGRESS_S = 1.0  # how often the flight's progress is reported
 DRONES_READY_TIMEOUT_S = 60.0
 DRONES_READY_S_PER_DRONE = 5.0
 POLL_S = 0.25
-# lifecycle phases (companion.daemon.lifecycle.TERMINAL) in which a drone flies no more by itself: when
+# lifecycle phases (companion.flight.lifecycle.TERMINAL) in which a drone flies no more by itself: when
 # every drone is in one, the flight is over (e.g. all held by their controller-overrun failsafe)
 STOPPED_PHASES = frozenset({"done", "overridden", "failsafe", "failed"})
 # The simulator stands in for N autopilots, each on its own board: the companions it serves share its

@@ -11,13 +11,23 @@ commanding and never takes the vehicle back by itself:
   hold, land or RTL.
 
 The operator (`swarm-ctl`) can start, hold, land or RTL any drone; `operator_verdict`
-says what each command does in each phase.
+says what each command does in each phase. `advance` is the rest of the machine: from the
+phase, how long it has lasted and the vehicle's state, the phase of the next tick and the
+autopilot command the phase asks for. Both are pure: the core (`companion.flight.core`)
+keeps the phase and runs them each tick.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Literal
+
+from companion.flight.settings import FlightSettings
+from companion.flight.state import FlightMode, VehicleState
+
+PRIME_S = 1.0  # PX4 engages offboard only after about 1 s of setpoint stream
+TAKEOFF_TOLERANCE_M = 0.3
 
 
 class Phase(StrEnum):
@@ -93,3 +103,95 @@ def operator_verdict(command: str, phase: Phase, armed: bool, airborne: bool) ->
     if command == "hold" and not airborne:
         return Verdict(True, Phase.LANDING, "land", why="armed on the ground: land (disarms) instead of hold")
     return Verdict(True, _REQUEST_PHASE[command], command, why=f"{command} requested")
+
+
+@dataclass(frozen=True)
+class Want:
+    """An autopilot command a phase asks for: arm, take off to `altitude` m above the origin, land, or a mode."""
+
+    kind: Literal["arm", "takeoff", "land", "set_mode"]
+    mode: FlightMode | None = None
+    altitude: float | None = None
+
+    def describe(self) -> str:
+        return f"set_mode {self.mode}" if self.kind == "set_mode" else self.kind
+
+
+ARM, LAND = Want("arm"), Want("land")
+REQUEST_WANT = {"hold": Want("set_mode", FlightMode.HOLD), "rtl": Want("set_mode", FlightMode.RTL), "land": LAND}
+
+
+@dataclass(frozen=True)
+class Step:
+    """The lifecycle's answer for one tick: the phase from now on (`why` it changed), the command the phase
+    keeps asking for while it lasts (`want`, resent once per retry period), a command to send once on
+    entering it (`once`)."""
+
+    phase: Phase
+    why: str = ""
+    want: Want | None = None
+    once: Want | None = None
+
+
+def advance(
+    phase: Phase,
+    since: float,
+    now: float,
+    v: VehicleState,
+    s: FlightSettings,
+    at_goal: bool,
+    takeoff_accepted: bool,
+) -> Step:
+    """The phase after this tick: `since` is when `phase` began, `now` the tick's time (the same clock)."""
+    link_ok = now - v.heartbeat_at <= s.heartbeat_timeout_s
+    if phase == Phase.LINK_LOST:
+        return (
+            Step(Phase.WAIT_START, "autopilot link restored: flies again only on a fresh start")
+            if link_ok
+            else Step(phase)
+        )
+    if phase not in TERMINAL and phase != Phase.CONNECTING and not link_ok:
+        return Step(Phase.LINK_LOST, "autopilot heartbeat lost: not commanding")
+    if phase in OFFBOARD_EXPECTED and v.mode != FlightMode.OFFBOARD:
+        return Step(Phase.OVERRIDDEN, f"vehicle left {FlightMode.OFFBOARD} for {v.mode_name or v.mode}: hands off")
+    height = v.position[2] if v.position is not None else 0.0
+    if phase == Phase.CONNECTING:
+        return Step(Phase.WAIT_HEALTHY, "autopilot heard") if v.heard else Step(phase)
+    if phase == Phase.WAIT_HEALTHY:
+        if v.has_position and (v.armed or v.airborne):
+            # e.g. this daemon restarted in flight: the vehicle is someone's (or its failsafe's) now
+            return Step(Phase.WAIT_START, "vehicle already armed or flying: flies only on a fresh start")
+        if v.has_position:
+            return Step(Phase.ARMING if s.flight.autostart else Phase.WAIT_START)
+        return Step(phase)
+    confirm = Want("set_mode", s.arm_mode) if s.arm_mode is not None and v.mode != s.arm_mode else None
+    if phase == Phase.ARMING:
+        if v.armed:
+            return Step(Phase.TAKING_OFF)
+        return Step(phase, want=confirm or ARM)  # e.g. ArduPilot: GUIDED, seen in the heartbeat, then arm
+    if phase == Phase.TAKING_OFF:
+        if height >= s.setup.altitude - TAKEOFF_TOLERANCE_M:
+            return Step(Phase.PRIMING)
+        if now - since > s.flight.takeoff_timeout_s:
+            return Step(Phase.FAILED, "take-off did not reach the mission altitude", once=LAND)
+        if confirm is not None:  # e.g. a late boot overwrite: back to GUIDED
+            return Step(phase, want=confirm)
+        return Step(phase, want=None if takeoff_accepted else Want("takeoff", altitude=s.setup.altitude))
+    if phase == Phase.PRIMING:
+        return Step(Phase.ENTERING_OFFBOARD) if now - since >= PRIME_S else Step(phase)
+    if phase == Phase.ENTERING_OFFBOARD:
+        if v.mode == FlightMode.OFFBOARD:
+            return Step(Phase.MISSION)
+        return Step(phase, want=Want("set_mode", FlightMode.OFFBOARD))
+    if phase == Phase.MISSION:
+        return Step(Phase.AT_GOAL, f"goal line passed; {s.flight.at_goal}") if at_goal else Step(phase)
+    if phase in OPERATOR_HANDS_OFF:
+        if not v.armed and not v.airborne:
+            return Step(Phase.WAIT_START, "landed and disarmed: waiting for a start")
+        return Step(phase)
+    if phase == Phase.AT_GOAL:
+        wanted = FlightMode.HOLD if s.flight.at_goal == "hold" else FlightMode.LAND
+        if v.mode == wanted:
+            return Step(Phase.DONE)
+        return Step(phase, want=LAND if wanted == FlightMode.LAND else Want("set_mode", FlightMode.HOLD))
+    return Step(phase)

@@ -1,0 +1,203 @@
+"""The flight core, tick by tick: lifecycle requests, hand-offs, controller fallbacks, bounds, and one tick for
+the daemon and the evaluation (the same recorded inputs give the same commands through both set-ups)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import tomli_w
+
+from companion.control.registry import make_controller
+from companion.control.types import Decision, Observation, controller_setup
+from companion.daemon.config import load_config
+from companion.daemon.runner import settings_of
+from companion.flight.core import Answer, FlightCore, TickInputs
+from companion.flight.lifecycle import PRIME_S, Phase
+from companion.flight.settings import FlightSection, SafetySection, flight_settings
+from companion.flight.state import FlightMode, VehicleState
+from companion.mission import FormationSpec, MissionSpec, VehicleSpec
+from companion.scenario import load_scenario, resolve_scenario
+from sim_bridge.eval import harness
+from sim_bridge.sil.launcher import SilOptions, companion_config
+
+MISSION = MissionSpec(direction=(1.0, 0.0), speed=1.0, altitude=5.0, goal_line=20.0)
+SETUP = controller_setup(0, 1, MISSION, FormationSpec(shape="line", spacing=1.0), VehicleSpec(), 0.1)
+
+
+class Fixed:
+    """A controller that always asks for the same velocity (or raises it, if it is an exception)."""
+
+    name = "fixed"
+
+    def __init__(self, velocity):
+        self.velocity = velocity
+
+    def decide(self, obs: Observation) -> Decision:
+        if isinstance(self.velocity, Exception):
+            raise self.velocity
+        return Decision(np.asarray(self.velocity, dtype=float), obs.position[None, :], 0.1, "formation", 1.0)
+
+
+def core(velocity=(1.0, 0.0, 0.0), phase=Phase.MISSION, safety=None, autostart=True, clock=lambda: 0.0):
+    settings = flight_settings(
+        SETUP, MISSION.goal_line, FlightSection(autostart=autostart), safety or SafetySection(filter=False)
+    )
+    return FlightCore(settings, Fixed(velocity), phase=phase, stopwatch=clock)
+
+
+def vehicle(now, z=5.0, mode=FlightMode.OFFBOARD, armed=True, airborne=True, x=0.0):
+    return VehicleState(now, mode, mode.value, armed, airborne, np.array([x, 0.0, z]), np.zeros(3))
+
+
+def test_autostart_arms_takes_off_primes_then_asks_for_offboard_and_flies():
+    c = core(phase=Phase.CONNECTING)
+    ground = dict(z=0.0, mode=FlightMode.HOLD, armed=False, airborne=False)
+    assert c.tick(TickInputs(0.0, 0.0, VehicleState())).requests == ()  # nothing heard: nothing asked
+    c.tick(TickInputs(0.1, 0.1, vehicle(0.1, **ground)))
+    assert c.phase == Phase.WAIT_HEALTHY
+    c.tick(TickInputs(0.2, 0.2, vehicle(0.2, **ground)))
+    assert c.phase == Phase.ARMING
+    arm = c.tick(TickInputs(0.3, 0.3, vehicle(0.3, **ground))).requests
+    assert [r.want.kind for r in arm] == ["arm"]
+    assert c.tick(TickInputs(0.4, 0.4, vehicle(0.4, **ground))).requests == ()  # the answer is not in yet
+    armed = dict(ground, armed=True)
+    c.tick(TickInputs(0.5, 0.5, vehicle(0.5, **armed), answers=(Answer(arm[0].id, True, "ACCEPTED"),)))
+    assert c.phase == Phase.TAKING_OFF
+    takeoff = c.tick(TickInputs(0.6, 0.6, vehicle(0.6, **armed))).requests
+    assert [(r.want.kind, r.want.altitude) for r in takeoff] == [("takeoff", 5.0)]
+    c.tick(TickInputs(0.7, 0.7, vehicle(0.7, z=4.8, mode=FlightMode.HOLD)))
+    assert c.phase == Phase.PRIMING
+    prime = c.tick(TickInputs(0.8, 0.8, vehicle(0.8, mode=FlightMode.HOLD)))
+    assert np.array_equal(prime.command, np.zeros(3))  # hover setpoints before offboard
+    c.tick(TickInputs(0.7 + PRIME_S, 1.7, vehicle(1.7, mode=FlightMode.HOLD)))
+    assert c.phase == Phase.ENTERING_OFFBOARD
+    ask = c.tick(TickInputs(1.8, 1.8, vehicle(1.8, mode=FlightMode.HOLD))).requests
+    assert [(r.want.kind, r.want.mode) for r in ask] == [("set_mode", FlightMode.OFFBOARD)]
+    c.tick(TickInputs(1.9, 1.9, vehicle(1.9)))
+    assert c.phase == Phase.MISSION
+    assert np.allclose(c.tick(TickInputs(2.0, 2.0, vehicle(2.0))).command, [1.0, 0.0, 0.0])
+
+
+def test_a_refused_command_is_logged_and_asked_again_only_after_the_retry_period():
+    c = core(phase=Phase.ARMING)
+    first = c.tick(TickInputs(0.0, 0.0, vehicle(0.0, armed=False, airborne=False, z=0.0))).requests
+    refused = c.tick(
+        TickInputs(
+            0.1, 0.1, vehicle(0.1, armed=False, airborne=False, z=0.0), answers=(Answer(first[0].id, False, "DENIED"),)
+        )
+    )
+    assert [(e.kind, e.fields["result"]) for e in refused.events] == [("command", "DENIED")]
+    assert refused.requests == ()
+    assert c.tick(TickInputs(0.6, 0.6, vehicle(0.6, armed=False, airborne=False, z=0.0))).requests == ()
+    again = c.tick(TickInputs(1.2, 1.2, vehicle(1.2, armed=False, airborne=False, z=0.0))).requests
+    assert [r.want.kind for r in again] == ["arm"]
+
+
+def test_a_pilot_taking_the_vehicle_ends_the_commands_at_once():
+    c = core()
+    assert c.tick(TickInputs(0.0, 0.0, vehicle(0.0))).command is not None
+    tick = c.tick(TickInputs(0.1, 0.1, vehicle(0.1, mode=FlightMode.POSITION)))
+    assert c.phase == Phase.OVERRIDDEN and tick.command is None and tick.requests == ()
+    assert c.tick(TickInputs(0.2, 0.2, vehicle(0.2))).command is None  # offboard again: still hands off
+
+
+def test_a_silent_autopilot_stops_the_commands():
+    c = core()
+    tick = c.tick(TickInputs(10.0, 10.0, vehicle(6.0)))  # last heartbeat 4 s ago (timeout 3 s)
+    assert c.phase == Phase.LINK_LOST and tick.command is None
+
+
+@pytest.mark.parametrize(
+    ("controller", "clock_step", "status"),
+    [
+        (RuntimeError("solver exploded"), 0.0, "fallback-exception"),
+        ((np.nan, 0.0, 0.0), 0.0, "fallback-nonfinite"),
+        ((1.0, 0.0, 0.0), 0.25, "ok"),  # a decision that came 0.25 s late for a 0.1 s tick
+    ],
+)
+def test_a_failing_controller_brakes_then_holds(controller, clock_step, status):
+    clock = iter(np.arange(0.0, 100.0, clock_step) if clock_step else [0.0] * 1000)
+    c = core(controller, clock=lambda: float(next(clock)))
+    first = c.tick(TickInputs(0.0, 0.0, vehicle(0.0)))
+    assert np.array_equal(first.command, np.zeros(3)) and first.record.status == status
+    assert first.record.failsafe == "controller failed or overran: braking"
+    assert (status == "fallback-exception") == any(e.kind == "controller_error" for e in first.events)
+    now = 0.0
+    while c.phase == Phase.MISSION and now < 3.0:
+        now += 0.1
+        tick = c.tick(TickInputs(now, now, vehicle(now)))
+    assert c.phase == Phase.FAILSAFE and 1.0 < now < 1.3  # controller_fail_hold_s = 1 s
+    assert [(r.want.kind, r.want.mode) for r in tick.requests] == [("set_mode", FlightMode.HOLD)]
+
+
+def test_every_command_leaves_within_the_speed_limits():
+    c = core((30.0, 40.0, -9.0), safety=SafetySection(filter=False, max_speed_mps=5.0, max_vertical_speed_mps=1.5))
+    cmd = c.tick(TickInputs(0.0, 0.0, vehicle(0.0))).command
+    assert np.allclose(cmd, [3.0, 4.0, -1.5])
+
+
+def test_past_the_goal_line_it_asks_for_hold_and_is_done_when_holding():
+    c = core()
+    tick = c.tick(TickInputs(0.0, 0.0, vehicle(0.0, x=25.0)))
+    assert c.phase == Phase.AT_GOAL and tick.command is None
+    ask = c.tick(TickInputs(0.1, 0.1, vehicle(0.1, x=25.0))).requests
+    assert [(r.want.kind, r.want.mode) for r in ask] == [("set_mode", FlightMode.HOLD)]
+    c.tick(TickInputs(0.2, 0.2, vehicle(0.2, x=25.0, mode=FlightMode.HOLD)))
+    assert c.phase == Phase.DONE
+
+
+def test_an_operator_hold_is_honoured_with_a_request_and_a_verdict():
+    c = core()
+    tick = c.tick(TickInputs(0.0, 0.0, vehicle(0.0), operator=("hold",)))
+    assert [v.accepted for v in tick.verdicts] == [True] and c.phase == Phase.HOLDING
+    assert [(r.want.kind, r.want.mode) for r in tick.requests] == [("set_mode", FlightMode.HOLD)]
+    assert tick.command is None
+
+
+class Recording(FlightCore):
+    """A core that keeps every input it was given and every command it answered with."""
+
+    def tick(self, inp: TickInputs):
+        out = super().tick(inp)
+        self.inputs = [*getattr(self, "inputs", []), inp]
+        self.commands = [*getattr(self, "commands", []), out.command]
+        return out
+
+
+def test_the_daemon_and_the_evaluation_fly_the_same_tick(tmp_path, monkeypatch):
+    """A passage flown in the evaluation, its inputs replayed into cores set up as each daemon of a
+    `swarm-sil run` of the scenario is (from its generated config file): the same commands, tick by tick."""
+    scenario = harness.with_seed(load_scenario(resolve_scenario("thesis-passage-1")), 1)
+    made: list[Recording] = []
+
+    def recording(settings, controller, **kw):
+        made.append(Recording(settings, controller, **kw, stopwatch=lambda: 0.0))
+        return made[-1]
+
+    monkeypatch.setattr(harness, "FlightCore", recording)
+    flight = harness.fly(scenario, "erc", time_limit=25.0)
+    assert flight.filtered.any() and flight.kappas.min() < 1.0  # the filter acted, the formation shrank
+    opt = SilOptions(scenario, resolve_scenario("thesis-passage-1"), "erc", tmp_path)
+    for i, evaluated in enumerate(made):
+        path = tmp_path / f"drone-{i}.toml"
+        path.write_text(tomli_w.dumps(companion_config(opt, i)))
+        cfg = load_config(path)
+        daemon = FlightCore(
+            settings_of(cfg),
+            make_controller(cfg.controller.name, settings_of(cfg).setup, cfg.controller.params),
+            phase=Phase.MISSION,
+            stopwatch=lambda: 0.0,
+        )
+        replayed = [daemon.tick(inp).command for inp in evaluated.inputs]
+        assert len(replayed) == len(evaluated.commands) > 200
+        for k, (a, b) in enumerate(zip(evaluated.commands, replayed, strict=True)):
+            assert (a is None and b is None) or np.array_equal(a, b), (i, k, a, b)
+    busiest = made[int(flight.filtered.sum(axis=0).argmax())]  # the replay can tell: without the filter, others
+    unfiltered = FlightCore(
+        harness.eval_settings(scenario, busiest.settings.setup, SafetySection(filter=False)),
+        make_controller("erc", busiest.settings.setup),
+        phase=Phase.MISSION,
+        stopwatch=lambda: 0.0,
+    )
+    differs = [unfiltered.tick(inp).command for inp in busiest.inputs]
+    assert any(not np.array_equal(a, b) for a, b in zip(busiest.commands, differs, strict=True) if a is not None)
