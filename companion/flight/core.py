@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -160,11 +160,11 @@ class FlightCore:
         self._takeoff_accepted = False
         self._flew = False  # has flown the mission: once disarmed again, it stops publishing its state
 
-    def replan(self, setup: ControllerSetup, controller: Controller) -> None:
-        """A new mission or formation, from the next tick on."""
-        self.settings = replace(self.settings, setup=setup)
+    def replan(self, settings: FlightSettings, controller: Controller) -> None:
+        """A new mission or formation (same limits and filter), from the next tick on."""
+        self.settings = settings
         self.controller = controller
-        self.heading = heading_of(setup)
+        self.heading = heading_of(settings.setup)
 
     # --- the tick ---------------------------------------------------------------------
     def tick(self, inp: TickInputs) -> Tick:
