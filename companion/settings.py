@@ -9,10 +9,12 @@ from __future__ import annotations
 import difflib
 import tomllib
 import types
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TypeVar, Union, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic_core import ErrorDetails
 
 from companion.errors import UserError
 
@@ -37,7 +39,7 @@ class KeyProblem(ValueError):
         self.key, self.message = key, message
 
 
-def _describe(err: dict) -> str:
+def _describe(err: ErrorDetails) -> str:
     path = ".".join(str(p) for p in err["loc"]) or "(top level)"
     kind = err["type"]
     problem = (err.get("ctx") or {}).get("error")
@@ -81,7 +83,7 @@ def _allowed_keys(model: type[BaseModel] | None, loc: tuple) -> list[str]:
     return list(t.model_fields) if isinstance(t, type) and issubclass(t, BaseModel) else []
 
 
-def _typo_hint(err: dict, errors: list[dict], model: type[BaseModel] | None = None) -> str:
+def _typo_hint(err: ErrorDetails, errors: Sequence[ErrorDetails], model: type[BaseModel] | None = None) -> str:
     """For an unknown key: the likely intended spelling (a missing key first) and the keys allowed there."""
     parent, name = err["loc"][:-1], str(err["loc"][-1])
     missing = [str(e["loc"][-1]) for e in errors if e["type"] == "missing" and e["loc"][:-1] == parent]

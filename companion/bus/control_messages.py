@@ -11,14 +11,14 @@ from __future__ import annotations
 
 import json
 import secrets
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from companion.mission import FormationSpec, Vec2
 from companion.settings import validation_message
 
-CONTROL_VERSION = 1
+CONTROL_VERSION: Final = 1
 MAX_CONTROL_BYTES = 4096
 FLIGHT_COMMANDS = ("start", "hold", "land", "rtl")
 PLAN_COMMANDS = ("goal", "formation")
@@ -127,7 +127,10 @@ class DroneStatus(_Message):
 
 def new_command(swarm: str, cmd: str, drones: list[int] | None = None, args: dict | None = None) -> Command:
     """A command with a fresh id (drones answer a repeated id with the same ack, so resending is safe)."""
-    command = Command(swarm=swarm, id=secrets.token_hex(8), cmd=cmd, drones=drones, args=args or {})
+    # validated from a dict: `cmd` is the operator's string, which the model checks against CommandName
+    command = Command.model_validate(
+        {"swarm": swarm, "id": secrets.token_hex(8), "cmd": cmd, "drones": drones, "args": args or {}}
+    )
     check_args(command)
     return command
 

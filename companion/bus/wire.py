@@ -15,6 +15,7 @@ import struct
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from companion.control.types import Mode, NeighbourState
 
@@ -119,7 +120,7 @@ def encoded_size(trajectory_len: int) -> int:
     return HEADER_SIZE + TRAJECTORY_POINT_SIZE * trajectory_len
 
 
-def _vec3(name: str, value: object) -> np.ndarray:
+def _vec3(name: str, value: ArrayLike) -> np.ndarray:
     v = np.asarray(value, dtype=np.float64).reshape(-1)
     if v.shape != (3,):
         raise WireEncodeError(f"{name} must have 3 components, got shape {np.shape(value)}")

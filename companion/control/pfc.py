@@ -44,12 +44,16 @@ class _PfcBase(Strict):
         return PrcParams(**self.model_dump(), reconfigure=False)
 
 
-# Derived from PrcParams, so a PRC parameter added later is a PFC one too unless listed above.
+# Derived from PrcParams, so a PRC parameter added later is a PFC one too unless listed above. Any:
+# mypy checks a **dict's values against every keyword create_model has, __config__ and __base__ too.
+_FIELDS: dict[str, Any] = {
+    k: (f.annotation, f) for k, f in PrcParams.model_fields.items() if k not in RECONFIGURATION_ONLY
+}
 PfcParams: Any = create_model(
     "PfcParams",
     __base__=_PfcBase,
     __doc__="PFC tuning: the PRC's (see PrcParams) without the reconfiguration's.",
-    **{k: (f.annotation, f) for k, f in PrcParams.model_fields.items() if k not in RECONFIGURATION_ONLY},
+    **_FIELDS,
 )
 
 

@@ -72,7 +72,7 @@ def predict(states: Sequence[NeighbourState], times: np.ndarray) -> tuple[np.nda
                 out[rows] = pos[rows, None, :] + (ts[None, :] - t0[rows, None])[:, :, None] * vel[rows, None, :]
             done[rows] = True
             continue
-        traj = np.array([states[i].trajectory for i in rows])  # (m, k, 3)
+        traj = np.array([states[i].trajectory for i in rows.tolist()])  # (m, k, 3)
         with np.errstate(all="ignore"):
             grid = t0[rows, None] + dt[rows, None] * np.arange(0, k + 1)[None, :]  # (m, k+1)
         good = np.isfinite(traj).all(axis=(1, 2)) & (grid[:, 1:] > grid[:, :-1]).all(axis=1)
@@ -95,9 +95,9 @@ def read_paths(
     keep = np.array([plain(nb) for nb in states], dtype=bool)
     rows = np.flatnonzero(keep)
     if len(rows):
-        paths[rows], keep[rows] = predict([states[i] for i in rows], ts)
+        paths[rows], keep[rows] = predict([states[i] for i in rows.tolist()], ts)
     dropped = 0
-    for i in np.flatnonzero(~keep):
+    for i in np.flatnonzero(~keep).tolist():
         try:
             with np.errstate(all="ignore"):  # inf * 0 in a garbage state: dropped just below
                 paths[i] = np.asarray(states[i].positions_at(ts), dtype=float).reshape(len(ts), 3)

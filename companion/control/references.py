@@ -40,7 +40,7 @@ def leader_index(position: np.ndarray, neighbour_positions: np.ndarray, u_ref: n
 def formation_reference(
     own_id: int,
     neighbour_positions: np.ndarray,
-    neighbour_ids: Sequence[int],
+    neighbour_ids: Sequence[int] | np.ndarray,
     offsets: np.ndarray,
     u_ref: np.ndarray,
     kappa: float,

@@ -104,7 +104,8 @@ def silent_state(s: NeighbourState, t: float, coast_s: float, brake: float) -> t
 class SafetyFilter:
     def __init__(self, envelope: SafetyEnvelope) -> None:
         self.env = envelope
-        self._fence = polygon_edges([envelope.geofence]) if envelope.geofence is not None else None
+        fence = envelope.geofence
+        self._fence = (fence, polygon_edges([fence])) if fence is not None else None  # polygon, its edges
         angles = np.arange(SPEED_SIDES) * 2.0 * math.pi / SPEED_SIDES
         # -u.v >= -vmax cos(pi/K): inside the polygon inscribed in the speed disc
         self._speed_a = -np.column_stack([np.cos(angles), np.sin(angles)])
@@ -169,8 +170,9 @@ class SafetyFilter:
             top = np.argsort(lower)[-MAX_POINT_ROWS:]
             add(n[top], lower[top], "obstacle")
         if self._fence is not None:
-            q = closest_on_edges(p[None, :2], self._fence)[0]
-            inside = bool(inside_any(p[None, :2], [env.geofence])[0])
+            polygon, edges = self._fence
+            q = closest_on_edges(p[None, :2], edges)[0]
+            inside = bool(inside_any(p[None, :2], [polygon])[0])
             keep = env.radius + env.obstacle_margin
             n, h = _away(p[:2], q, keep)
             if not inside:  # beyond the fence: the way back is towards it

@@ -50,7 +50,7 @@ from companion.control.prc.solver import DEFAULT_VARIANT, VARIANTS, PrcSolver
 from companion.control.prediction import read_paths
 from companion.control.reconfiguration import Reconfiguration, ReconfigurationTuning
 from companion.control.references import formation_reference, leader_index, tailgating_reference
-from companion.control.types import ControllerSetup, Decision, Observation, checked_geometry
+from companion.control.types import ControllerSetup, Decision, Mode, Observation, checked_geometry
 from companion.control.width import estimate_width, lateral
 
 _PROBLEMS: dict[Dims, Problem] = {}  # symbolic problems are immutable; built once per size per process
@@ -130,7 +130,7 @@ class PrcController:
         self._plan_pos = np.zeros((0, 2))  # its positions at plan_t + (k+1) h
         self._plan_vel = np.zeros((0, 2))
         self._last_t: float | None = None
-        self._fixed = {
+        self._fixed: dict[str, np.ndarray | float] = {
             "h": prm.step,
             "v_ref": setup.v_ref,
             "v_max": setup.max_speed,
@@ -431,7 +431,7 @@ class PrcController:
         pos3: np.ndarray,
         v_h: np.ndarray,
         path: np.ndarray,
-        mode: str,
+        mode: Mode,
         kappa: float,
         status: str,
         diag: dict[str, float],
@@ -451,7 +451,7 @@ class PrcController:
             velocity=np.array([v_h[0], v_h[1], vz]),
             trajectory=traj,
             trajectory_dt=self.params.step,
-            mode=mode,  # type: ignore[arg-type]
+            mode=mode,
             kappa=float(kappa),
             status=status,
             solve_time_s=time.perf_counter() - t0,

@@ -57,11 +57,11 @@ def term_costs(u: np.ndarray, p: np.ndarray, layout: Layout) -> np.ndarray:
     pos, vel, U = rollout(u, q)
     sw = {k: np.sqrt(q[k] + W_EPS) for k in ("w_t", "w_s", "w_d", "w_o", "w_i", "w_u", "w_c", "w_b")}
     r, radius = q["radius"], q["radius"]
-    nbr = q["nbr"].T.reshape(-1, N, 2)  # (P, N, 2)
-    nmask, pmask = q["nbr_mask"].ravel(), q["pts_mask"].ravel()
+    nbr = np.transpose(q["nbr"]).reshape(-1, N, 2)  # (P, N, 2)
+    nmask, pmask = np.ravel(q["nbr_mask"]), np.ravel(q["pts_mask"])
     speed2 = (vel**2).sum(axis=1)
-    along = vel @ q["u_dir"].ravel()
-    d_pts = _obstacle_distance(pos, q["pts"])  # (P, M)
+    along = vel @ np.ravel(q["u_dir"])
+    d_pts = _obstacle_distance(pos, np.asarray(q["pts"]))  # (P, M)
     d_nbr = np.sqrt(((pos[:, None, :] - nbr) ** 2).sum(axis=2) + DIST_EPS)  # (P, N)
     d_min = np.minimum(1e3, (d_pts + (1.0 - pmask)[None] * 1e3).min(axis=1))
     z = np.clip(q["alpha"] * (d_min - radius), -LOGIT_CLIP, LOGIT_CLIP)
@@ -70,7 +70,7 @@ def term_costs(u: np.ndarray, p: np.ndarray, layout: Layout) -> np.ndarray:
     clear_o = pmask[None] * np.maximum(0.0, r + q["margin_obstacle"] - d_pts)
     clear_n = nmask[None] * np.maximum(0.0, 2.0 * r + q["margin_neighbour"] - d_nbr)
     res = {
-        "tracking": sw["w_t"] * q["has_ref"] * (q["p_ref"].T - pos),
+        "tracking": sw["w_t"] * q["has_ref"] * (np.transpose(q["p_ref"]) - pos),
         "speed": sw["w_s"] * (speed2 - q["v_ref"] ** 2),
         "direction": sw["w_d"] * (1.0 - along * np.abs(along) / (speed2 + DIR_EPS)),
         "obstacle": sw["w_o"] / np.sqrt(1.0 + np.exp(z)),

@@ -125,7 +125,7 @@ def _cost_function(problem: Problem) -> ca.Function:
 
 def _key(problem: Problem, variant: Variant) -> str:
     text = repr(
-        ("solver+cost-v2", problem.dims.key, variant.name, sorted(variant.opts.items(), key=str), ca.__version__)
+        ("solver+cost-v2", problem.dims.key, variant.name, sorted(variant.opts.items(), key=str), ca.__version__)  # type: ignore[attr-defined]  # casadi's stubs omit it
     )
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -190,10 +190,10 @@ class BufferedCall:
         self._args = {n: np.zeros(fn.nnz_in(i)) for i, n in enumerate(fn.name_in())}
         self._res = {n: np.zeros(fn.nnz_out(i)) for i, n in enumerate(fn.name_out())}
         self._buf, self._trigger = fn.buffer()
-        for i, a in enumerate(self._args.values()):
-            self._buf.set_arg(i, memoryview(a))
+        for i, a in enumerate(self._args.values()):  # .data: the array's memoryview
+            self._buf.set_arg(i, a.data)  # type: ignore[call-arg]  # stubs list C++'s size; SWIG reads the view's
         for i, r in enumerate(self._res.values()):
-            self._buf.set_res(i, memoryview(r))
+            self._buf.set_res(i, r.data)  # type: ignore[call-arg]  # stubs list C++'s size; SWIG reads the view's
 
     def __call__(self, **args: np.ndarray | float) -> dict[str, np.ndarray]:
         with self._lock:
