@@ -76,11 +76,9 @@ class Fleet:
         self.geo = geo
         self.controls = [PositionControl() for _ in self.vehicles]
         self._fdms = [self._load(i, v, wind) for i, v in enumerate(self.vehicles)]
-        self._props = [[f.get_property_manager().get_node(name) for name in _STATE] for f in self._fdms]
-        self._cmd = [[f.get_property_manager().get_node(name) for name in _COMMAND] for f in self._fdms]
-        self._motor_ok = [
-            [f.get_property_manager().get_node(f"fcs/motor-ok[{m}]") for m in range(MOTORS)] for f in self._fdms
-        ]
+        self._props = [[_node(f, name) for name in _STATE] for f in self._fdms]
+        self._cmd = [[_node(f, name) for name in _COMMAND] for f in self._fdms]
+        self._motor_ok = [[_node(f, f"fcs/motor-ok[{m}]") for m in range(MOTORS)] for f in self._fdms]
         self._failed: list[tuple[int, ...]] = [()] * len(self.vehicles)
         self.wind = wind
         self._gusts = [(0.0, 0.0, 0)] * len(self.vehicles)  # the SIM_GUST_* values applied
@@ -112,10 +110,10 @@ class Fleet:
         self._gusts[i] = gust
         g = Wind.from_heading(gust[0], gust[1]).velocity
         turbulence = list(TURBULENCE)[gust[2]] if gust[2] else self.wind.turbulence
-        total = tuple(a + b for a, b in zip(self.wind.velocity, g, strict=True))
-        _set_wind(self._fdms[i], Wind(total, turbulence))  # type: ignore[arg-type]
+        w = self.wind.velocity
+        _set_wind(self._fdms[i], Wind((w[0] + g[0], w[1] + g[1], w[2] + g[2]), turbulence))
 
-    def _settle(self, fdm: jsbsim.FGFDMExec, props: list) -> float:
+    def _settle(self, fdm: jsbsim.FGFDMExec, props: list[jsbsim.FGPropertyNode]) -> float:
         """Sit the vehicle on its feet; its height then is the shared frame's z = 0 (ground level)."""
         for _ in range(SETTLE_STEPS):
             fdm.run()
@@ -172,6 +170,14 @@ class Fleet:
             b.rates = np.array([p, q, r])
             b.thrust = thrust
             b.on_ground = pos[2] < ON_GROUND_Z and abs(vel[2]) < 0.3
+
+
+def _node(fdm: jsbsim.FGFDMExec, name: str) -> jsbsim.FGPropertyNode:
+    """A property node of the model: a missing one fails the load, not the first tick (get_node gives None)."""
+    node = fdm.get_property_manager().get_node(name)
+    if node is None:
+        raise RuntimeError(f"JSBSim model {MODEL} has no property {name}")
+    return node
 
 
 def _set_wind(fdm: jsbsim.FGFDMExec, wind: Wind) -> None:

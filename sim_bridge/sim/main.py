@@ -17,6 +17,7 @@ import json
 import math
 import signal
 import sys
+from typing import NoReturn
 
 from pydantic import ValidationError
 
@@ -30,7 +31,7 @@ from sim_bridge.sim.simulator import Simulator, local_port_offset
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # type: ignore[override]
+    def error(self, message: str) -> NoReturn:
         raise UserError(f"{message} (see swarm-sim --help)")
 
 

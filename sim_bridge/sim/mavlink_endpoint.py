@@ -214,6 +214,12 @@ class VehicleEndpoint:
         s.setblocking(False)
         self.sock = s
 
+    def bound(self) -> socket.socket:
+        """The socket open() bound (RuntimeError before it or after close())."""
+        if self.sock is None:
+            raise RuntimeError(f"vehicle {self.sysid}: endpoint not open")
+        return self.sock
+
     def close(self) -> None:
         if self.sock is not None:
             self.sock.close()
@@ -248,9 +254,10 @@ class VehicleEndpoint:
     def receive(self, now: float, budget: int = 256) -> None:
         """Drain up to `budget` datagrams from the socket."""
         self._update_link(now)
+        sock = self.bound()
         for _ in range(budget):
             try:
-                data, addr = self.sock.recvfrom(65535)  # type: ignore[union-attr]
+                data, addr = sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:  # e.g. ICMP port unreachable from an earlier send

@@ -54,8 +54,8 @@ class ParamServer:
         to = (msg.get_srcSystem(), msg.get_srcComponent())
         spec = self.params.spec()
         if kind == "PARAM_REQUEST_LIST":
-            for index in range(len(spec)):
-                self._send_value(index, to)
+            for i in range(len(spec)):
+                self._send_value(i, to)
         elif kind == "PARAM_REQUEST_READ":
             index = msg.param_index if msg.param_index >= 0 else self._index(msg.param_id)
             if index is None or index >= len(spec):
@@ -90,7 +90,7 @@ class ParamServer:
     def _send_value(self, index: int, to: tuple[int, int]) -> None:
         spec = self.params.spec()
         name, _attr, meta = spec[index]
-        value = to_wire(self.params.get(name), meta["type"])  # type: ignore[arg-type]
+        value = to_wire(self.params.get(name), meta["type"])
         m = self.tx.param_value_encode(name.encode(), value, meta["type"], len(spec), index)
         self.tx.send(m)
         self.stats["param_values"] += 1

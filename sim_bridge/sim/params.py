@@ -96,11 +96,12 @@ class Params:
             if "px4" in f.metadata and f.metadata.get("only", self.autopilot) == self.autopilot
         ]
 
-    def get(self, px4_name: str) -> float | None:
+    def get(self, px4_name: str) -> float:
+        """The value in PX4's units of a parameter spec() lists (KeyError for any other name)."""
         for name, attr, meta in self.spec():
             if name == px4_name:
                 return float(getattr(self, attr)) * meta["scale"]
-        return None
+        raise KeyError(px4_name)
 
     def set(self, px4_name: str, value: float) -> str | None:
         """Set from a MAVLink value (in PX4's units); returns why not, or None when set."""

@@ -132,7 +132,7 @@ class Simulator:
     def run(self, duration: float | None = None) -> None:
         sel = selectors.DefaultSelector()
         for ep in self.endpoints:
-            sel.register(ep.sock, selectors.EVENT_READ, ep)  # type: ignore[arg-type]
+            sel.register(ep.bound(), selectors.EVENT_READ, ep)
         start = next_tick = time.monotonic()
         self._run_wall = (start, start)
         window = (start, 0, 0, self.fleet.dropped_s)  # since when: ticks, late ticks, dropped physics

@@ -370,10 +370,10 @@ class Vehicle:
         if not self.armed:
             return
         if self.mode == "offboard" and self.personality.guided is not None:  # personality: GUID_TIMEOUT
-            sp = self._sp
-            stale = sp is not None and now - self._sp_t > p.guided_timeout_s and np.all(np.isnan(sp.pos))
-            if stale and not np.all(sp.vel == 0.0):  # velocity/acceleration targets time out, positions do not
-                self._sp = Target.velocity(np.zeros(3), yaw=sp.yaw)  # stop, stay in GUIDED
+            sp = self._sp  # a stale velocity/acceleration target times out, a position one does not
+            if sp is not None and now - self._sp_t > p.guided_timeout_s and np.all(np.isnan(sp.pos)):
+                if not np.all(sp.vel == 0.0):
+                    self._sp = Target.velocity(np.zeros(3), yaw=sp.yaw)  # stop, stay in GUIDED
         elif self.mode == "offboard" and now - self._sp_t > p.offboard_loss_s:
             fallback = _OFFBOARD_LOSS_MODE.get(int(p.offboard_loss_action), "posctl")
             self._switch(fallback, "offboard setpoints lost")
