@@ -23,12 +23,14 @@ Definitions, all in the shared ENU frame over the horizontal plane:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from companion.control.references import swarm_references
+from companion.control.types import Mode
 from companion.flight_records import read_flight_log
 from companion.geometry import distance_to_edges, inside_any, polygon_edges
 from companion.scenario import Scenario
@@ -140,7 +142,7 @@ def _every(t: np.ndarray, a: int, b: int, step: float) -> list[int]:
 
 
 def formation_error_series(
-    track: TruthTrack, scenario: Scenario, traces: list[ControllerTrace | None], a: int, b: int, d_ref: float
+    track: TruthTrack, scenario: Scenario, traces: Sequence[ControllerTrace | None], a: int, b: int, d_ref: float
 ) -> list[tuple[int, np.ndarray]]:
     """Per mission sample k (at most every ERROR_STEP_S: the control rate, where the reference
     changes), |p_i - p*_i| of the drones whose controller's mode is known then."""
@@ -153,14 +155,14 @@ def formation_error_series(
         if not any(known):
             continue
         kappas = [s[0] if s is not None else 1.0 for s in said]
-        modes = ["tailgating" if s is not None and s[1] else "formation" for s in said]
+        modes: list[Mode] = ["tailgating" if s is not None and s[1] else "formation" for s in said]
         refs = swarm_references(track.position[k], offsets, u_ref, kappas, modes, d_ref)
         e = np.linalg.norm(track.position[k, :, :2] - refs, axis=1)
         out.append((k, np.array([float(e[i]) for i in range(n) if known[i] and np.isfinite(e[i])])))
     return out
 
 
-def steady(track: TruthTrack, traces: list[ControllerTrace | None], ks: list[int], a: int) -> np.ndarray:
+def steady(track: TruthTrack, traces: Sequence[ControllerTrace | None], ks: list[int], a: int) -> np.ndarray:
     """(len(ks),) whether each sample k of a mission starting at sample a is steady formation flight
     (module docstring)."""
     t = track.t[np.asarray(ks, dtype=int)]
@@ -186,7 +188,7 @@ def order_series(track: TruthTrack, a: int, b: int) -> np.ndarray:
     return np.where(moving.any(axis=1), order, np.nan)
 
 
-def reference_gap(traces: list[ControllerTrace | None], scenario: Scenario) -> float:
+def reference_gap(traces: Sequence[ControllerTrace | None], scenario: Scenario) -> float:
     """The single-file gap the controllers reported, else the thesis' d_ref = 3r."""
     reported = [tr.d_ref for tr in traces if tr is not None and tr.d_ref is not None]
     return reported[0] if reported else 3.0 * scenario.vehicle.radius
@@ -196,7 +198,7 @@ def score(
     track: TruthTrack,
     scenario: Scenario,
     controller: str,
-    traces: list[ControllerTrace | None],
+    traces: Sequence[ControllerTrace | None],
     tau: float = 0.1,
 ) -> dict:
     n = track.drones

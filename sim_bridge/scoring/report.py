@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import html
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib
@@ -35,7 +36,7 @@ MISSION_TIME = "time in the mission (s)"
 
 
 def write_report(
-    out: Path, track: TruthTrack, scenario: Scenario, traces: list[ControllerTrace | None], metrics: dict
+    out: Path, track: TruthTrack, scenario: Scenario, traces: Sequence[ControllerTrace | None], metrics: dict
 ) -> Path:
     """Write the plots and index.html into `out`; the path of index.html."""
     out.mkdir(parents=True, exist_ok=True)

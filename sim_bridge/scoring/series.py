@@ -7,6 +7,7 @@ Kept apart from the plotting so the eval's pool workers compute them next to the
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,7 +44,7 @@ class Series:
     FIELDS = ("t", "speed", "order", "t_error", "error")
 
 
-def flight_series(track: TruthTrack, scenario: Scenario, traces: list[ControllerTrace | None]) -> Series:
+def flight_series(track: TruthTrack, scenario: Scenario, traces: Sequence[ControllerTrace | None]) -> Series:
     a, b, t0 = window(track, scenario)
     if b <= a:
         empty = np.zeros(0)

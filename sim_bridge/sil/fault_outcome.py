@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -37,14 +38,15 @@ _SWARM_WIDE = frozenset({"liar", "gust", "bus"})
 
 
 def formation_errors(
-    track: TruthTrack, scenario: Scenario, traces: list[ControllerTrace | None], k: int, flying: list[int]
+    track: TruthTrack, scenario: Scenario, traces: Sequence[ControllerTrace | None], k: int, flying: list[int]
 ) -> dict[int, float]:
     """|p_i - p*_i| at sample k of each flying drone, against the others still flying."""
     pos = track.position[k, :, :2]
     offsets, u_ref, d_ref = scenario.offsets(), scenario.mission.u_ref, reference_gap(traces, scenario)
     out = {}
     for i in flying:
-        said = traces[i].at(float(track.t[k])) if traces[i] is not None else None
+        tr = traces[i]
+        said = tr.at(float(track.t[k])) if tr is not None else None
         kappa, tail = said if said is not None else (1.0, False)
         others = [j for j in flying if j != i]
         ref = desired_position(
@@ -96,7 +98,7 @@ def fault_outcome(
     injector: FaultInjector,
     track: TruthTrack,
     scenario: Scenario,
-    traces: list[ControllerTrace | None],
+    traces: Sequence[ControllerTrace | None],
     logs: Path,
 ) -> dict:
     n = scenario.swarm.drones
@@ -164,7 +166,7 @@ def _recovery(
     injector: FaultInjector,
     track: TruthTrack,
     scenario: Scenario,
-    traces: list[ControllerTrace | None],
+    traces: Sequence[ControllerTrace | None],
     flying: list[int],
 ) -> float | None:
     """Seconds from the fault's end until the drones it affects are back in offboard and in formation."""

@@ -55,6 +55,12 @@ class Fault:
     def targets(self, drones: int) -> list[int]:
         return list(range(drones)) if self.drone is None else [self.drone]
 
+    def one_drone(self) -> int:
+        """The drone of a fault whose kind requires one (KINDS); ValueError for a swarm-wide one."""
+        if self.drone is None:
+            raise ValueError(f"{self.spec}: names no drone")
+        return self.drone
+
     def companion_window(self) -> dict:
         """This fault as an entry of a companion's `[faults] inject` list (companion.bus.faults.FaultWindow)."""
         window: dict = {"kind": self.kind, "at_s": self.at_s, "duration_s": self.duration_s}

@@ -151,16 +151,18 @@ class FaultInjector:
     def _apply(self, f: Fault, on: bool) -> None:
         what = "begin" if on else "end"
         if f.kind == "kill":
-            (self._kill if on else self._restart)(f.drone)  # type: ignore[arg-type]
+            (self._kill if on else self._restart)(f.one_drone())
             self._event(f, "companion killed (SIGKILL)" if on else "companion restarted", f.drone)
         elif f.kind in COMPANION_KINDS:
             self._event(f, f"{what} (in the companion)", f.drone)
+        elif self.gcs is None:  # the launcher opens one whenever there are simulator faults
+            raise RuntimeError(f"{f.spec}: a simulator fault without a ground station")
         elif f.kind == "gust":
             turb = TURBULENCE.index(str(f.params.get("turbulence", "none")))
             values = {"SIM_GUST_SPD": f.params["speed"], "SIM_GUST_DIR": f.params.get("from_deg", 0.0),
                       "SIM_GUST_TURB": turb} if on else {"SIM_GUST_SPD": 0.0, "SIM_GUST_TURB": 0}  # fmt: skip
             for d in f.targets(self.drones):
-                ok = all(self.gcs.set_param(d, name, float(v)) for name, v in values.items())  # type: ignore[union-attr]
+                ok = all(self.gcs.set_param(d, name, float(v)) for name, v in values.items())
                 self._event(f, what, d, accepted=ok)
         else:
             unit, instance = {
@@ -169,7 +171,7 @@ class FaultInjector:
                 "mavlink": (MAV.FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL, 0),
             }[f.kind]
             kind = MAV.FAILURE_TYPE_OFF if on else MAV.FAILURE_TYPE_OK
-            result = self.gcs.command(f.drone, MAV.MAV_CMD_INJECT_FAILURE, unit, kind, instance)  # type: ignore[union-attr,arg-type]
+            result = self.gcs.command(f.one_drone(), MAV.MAV_CMD_INJECT_FAILURE, unit, kind, instance)
             self._event(f, f"{what}: MAV_CMD_INJECT_FAILURE", f.drone, result=result)
 
     def _rejoin_waiting(self, ctl: SwarmControl, statuses: dict) -> None:

@@ -258,10 +258,10 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
         _start_companions(opt, procs)
         start_info["launched_s"] = round(time.monotonic() - started, 2)
         with SwarmControl(opt.swarm_id, [zenoh_endpoint(opt, i) for i in range(n)]) as ctl:
-            outcome = start_swarm(ctl, opt, procs, start_info)
+            not_started = start_swarm(ctl, opt, procs, start_info)
             start_info["startup_s"] = round(time.monotonic() - started, 2)  # launch to every drone started
             injector.start(start_info.get("started_at", time.time()))
-            outcome = outcome or _watch_flight(opt, procs, truth_path, ctl, report, injector)
+            outcome = not_started or _watch_flight(opt, procs, truth_path, ctl, report, injector)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: stop everything, still score what was flown
         outcome = "interrupted"
     finally:
@@ -314,7 +314,8 @@ def _ticks(logs: Path, i: int) -> list[dict]:
 
 def safety_summary(ticks: list[list[dict]]) -> dict:
     """How often each drone's safety filter changed its controller's command, and which barriers it kept."""
-    per_drone, kinds = [], collections.Counter()
+    per_drone: list[int] = []
+    kinds: collections.Counter[str] = collections.Counter()
     for tick in ticks:
         acted = [r["filter"] for r in tick if r.get("filter")]
         per_drone.append(len(acted))

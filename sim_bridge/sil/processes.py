@@ -17,6 +17,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import IO
 
 _PR_SET_PDEATHSIG = 1
 
@@ -43,7 +44,7 @@ def _child_setup(nice: int) -> Callable[[], None]:
 class ProcessGroup:
     def __init__(self) -> None:
         self.procs: list[tuple[str, subprocess.Popen]] = []
-        self._logs: list = []
+        self._logs: list[IO[bytes]] = []
 
     def start(
         self,
@@ -55,8 +56,8 @@ class ProcessGroup:
         nice: int = 0,
     ) -> subprocess.Popen:
         """`python -m module args`; `nice` is added to the child's niceness (negative: more CPU, if allowed)."""
-        out = subprocess.PIPE if stdout_pipe else None
-        err = None
+        out: int | IO[bytes] | None = subprocess.PIPE if stdout_pipe else None
+        err: IO[bytes] | None = None
         if log_path is not None:
             f = log_path.open("ab")
             self._logs.append(f)
