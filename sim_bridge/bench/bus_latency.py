@@ -76,16 +76,18 @@ def _ep(port: int) -> str:
     return f"tcp/127.0.0.1:{port}"
 
 
-def open_mesh(n: int, port: int, cls: type[SwarmBus] = TimedBus) -> list[SwarmBus]:
+def open_mesh(n: int, port: int) -> list[TimedBus]:
     """N sessions, i listening on port+i and connecting to every other; closes what it opened if one fails.
 
     Opened in parallel: a Zenoh peer session's open blocks for its scouting delay (~0.5 s
     each in zenoh 1.x), which in series would cost N/2 s before the benchmark starts."""
     eps = [_ep(port + i) for i in range(n)]
     with ThreadPoolExecutor(max_workers=n) as pool:
-        futures = [pool.submit(cls, SWARM, i, [eps[i]], [e for j, e in enumerate(eps) if j != i]) for i in range(n)]
+        futures = [
+            pool.submit(TimedBus, SWARM, i, [eps[i]], [e for j, e in enumerate(eps) if j != i]) for i in range(n)
+        ]
     buses = [f.result() for f in futures if f.exception() is None]
-    failed = [f.exception() for f in futures if f.exception() is not None]
+    failed = [e for f in futures if (e := f.exception()) is not None]
     if failed:
         for b in buses:
             b.close()

@@ -26,6 +26,8 @@ import socket
 import statistics
 import time
 from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -162,6 +164,17 @@ def _publisher(ports: list[int], duration: float, out: mp.Queue) -> None:
 
 
 # ---- the receiving side (this process) ----------------------------------------------
+@dataclass
+class _Link:
+    """What this process heard from one vehicle."""
+
+    parser: Any  # mavlink.MAVLink (pymavlink has no types)
+    peer: tuple[str, int] | None = None  # the vehicle's address, once it has sent
+    arrivals: list[tuple[float, str, int]] = field(default_factory=list)  # (t, message type, system id)
+    last_seq: int | None = None
+    seq_gaps: int = 0
+
+
 def run_mavsdk_case(n: int, duration: float) -> dict:
     socks = []
     for _ in range(n):
@@ -178,11 +191,11 @@ def run_mavsdk_case(n: int, duration: float) -> dict:
     gcs = mavlink.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=MAV.MAV_COMP_ID_MISSIONPLANNER)
     hb = gcs.heartbeat_encode(MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(gcs)
     probes = [gcs.param_request_read_encode(i + 1, 1, b"COM_OF_LOSS_T", -1).pack(gcs) for i in range(n)]
-    state = []  # per vehicle: parser, peer address, arrivals [(t, type, sysid)], [last seq, seq gaps]
+    state: list[_Link] = []  # per vehicle
     for s in socks:
         p = mavlink.MAVLink(None)
         p.robust_parsing = True
-        state.append([p, None, [], [None, 0]])
+        state.append(_Link(p))
         sel.register(s, selectors.EVENT_READ, len(state) - 1)
     sent_probes = 0
     next_hb = 0.0
@@ -191,27 +204,27 @@ def run_mavsdk_case(n: int, duration: float) -> dict:
         while result is None:
             for key, _ in sel.select(0.05):
                 i = key.data
+                link = state[i]
                 while True:
                     try:
-                        data, addr = key.fileobj.recvfrom(65535)  # type: ignore[union-attr]
+                        data, addr = socks[i].recvfrom(65535)
                     except BlockingIOError:
                         break
                     now = time.monotonic()
-                    state[i][1] = addr
-                    for msg in state[i][0].parse_buffer(data) or []:
-                        state[i][2].append((now, msg.get_type(), msg.get_srcSystem()))
-                        seq = state[i][3]
+                    link.peer = addr
+                    for msg in link.parser.parse_buffer(data) or []:
+                        link.arrivals.append((now, msg.get_type(), msg.get_srcSystem()))
                         if msg.get_type() == "BAD_DATA":
                             continue
-                        if seq[0] is not None:
-                            seq[1] += (msg.get_seq() - seq[0] - 1) % 256
-                        seq[0] = msg.get_seq()
+                        if link.last_seq is not None:
+                            link.seq_gaps += (msg.get_seq() - link.last_seq - 1) % 256
+                        link.last_seq = msg.get_seq()
             now = time.monotonic()
             if now >= next_hb:  # a companion's 1 Hz heartbeat and a parameter read, as with PX4
-                for s, (_, peer, _, _), probe in zip(socks, state, probes, strict=True):
-                    if peer is not None:
-                        s.sendto(hb, peer)
-                        s.sendto(probe, peer)
+                for s, link, probe in zip(socks, state, probes, strict=True):
+                    if link.peer is not None:
+                        s.sendto(hb, link.peer)
+                        s.sendto(probe, link.peer)
                 sent_probes += 1
                 next_hb = now + 1.0
             if not q.empty() or not child.is_alive():
@@ -227,7 +240,7 @@ def run_mavsdk_case(n: int, duration: float) -> dict:
     per_vehicle_pos = []
     answered = 0  # vehicles that answered at least half of the parameter reads
     corrupt = []  # system ids of the vehicles whose link carried undecodable frames
-    for i, (_, _, arrivals, _) in enumerate(state):
+    for i, arrivals in enumerate(link.arrivals for link in state):
         answered += sum(1 for _, k, _ in arrivals if k == "PARAM_VALUE") >= sent_probes // 2
         if any(k == "BAD_DATA" for _, k, _ in arrivals):
             corrupt.append(i + 1)
@@ -255,7 +268,7 @@ def run_mavsdk_case(n: int, duration: float) -> dict:
         "received_hz_per_vehicle": {k: v / span / n for k, v in sorted(seen.items())},
         "received_position_hz_min": min(per_vehicle_pos),
         "wrong_sysid": wrong_sysid,
-        "seq_gaps": sum(st[3][1] for st in state),
+        "seq_gaps": sum(link.seq_gaps for link in state),
         "corrupt_links": corrupt,
         "param_read_answered": f"{answered}/{n}",
         "exitcode": child.exitcode,

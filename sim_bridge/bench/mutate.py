@@ -107,13 +107,14 @@ def _get(tree: Any, path: Path_) -> Any:
 def mutate_tree(tree: dict, kind: str, path: Path_, value: Any) -> dict:
     """A changed deep copy of `tree`: `kind` (TREE_MUTATIONS) at `path` (one of `eligible`) with `value` (VALUES)."""
     tree = copy.deepcopy(tree)
-    parent, key = (_get(tree, path[:-1]), path[-1]) if path else (None, None)
+    if kind == "unknown_key":  # the one kind that also applies at the root, path ()
+        _get(tree, path)[value] = 1.0
+        return tree
+    parent, key = _get(tree, path[:-1]), path[-1]
     if kind == "delete":
         del parent[key]
     elif kind in ("wrong_type", "out_of_range", "non_finite"):
         parent[key] = copy.deepcopy(value)
-    elif kind == "unknown_key":
-        _get(tree, path)[value] = 1.0
     elif kind == "typo_key":
         name = str(key)
         i = value % len(name)

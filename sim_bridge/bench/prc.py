@@ -30,9 +30,10 @@ from companion.control.prc.reference import cost as reference_cost  # noqa: E402
 from companion.control.prc.reference import solve_slsqp  # noqa: E402
 from companion.control.prc.solver import DEFAULT_VARIANT, VARIANTS, PrcSolver  # noqa: E402
 from companion.control.reconfiguration import kappa_law  # noqa: E402
-from companion.control.types import NeighbourState, Observation, controller_setup  # noqa: E402
+from companion.control.types import Decision, Mode, NeighbourState, Observation, controller_setup  # noqa: E402
 from companion.errors import UserError  # noqa: E402
 from companion.geometry import polygon_edges, ray_distances  # noqa: E402
+from companion.mission import FormationSpec, MissionSpec, VehicleSpec  # noqa: E402
 from companion.scenario import load_scenario  # noqa: E402
 
 SCENARIO = Path(__file__).resolve().parents[2] / "configs" / "scenarios" / "thesis-passage-1.toml"
@@ -71,7 +72,7 @@ def record(ticks: int, seed: int, solver: str) -> tuple[list[float], list[float]
             captured.append((np.array(pvec), np.array(guess)))
             return _inner(pvec, guess)
 
-        c.solver.solve = spy  # type: ignore[method-assign]
+        c.solver.solve = spy  # type: ignore[method-assign]  # spying on this instance's solve is the point
     rng = np.random.default_rng(seed)
     edges = polygon_edges(sc.polygons())
     angles = np.linspace(0.0, 2 * np.pi, 72, endpoint=False)
@@ -80,7 +81,7 @@ def record(ticks: int, seed: int, solver: str) -> tuple[list[float], list[float]
     file_ = np.column_stack([-prm.gap(radius) * np.arange(n), np.zeros(n)])  # single file behind drone 0
     decide_t, nlp_t, statuses = [], [], []
     prev: list[Observation | None] = [None] * n
-    decisions = [None] * n
+    decisions: list[Decision | None] = [None] * n
     for k in range(ticks):
         t = k * dt
         cx = -4.0 + 13.0 * k / max(ticks - 1, 1)  # x -4 .. 9: open, then the narrowing
@@ -88,7 +89,7 @@ def record(ticks: int, seed: int, solver: str) -> tuple[list[float], list[float]
         upper = np.interp(cx, [0.0, 10.0, 15.0], [5.0, 3.5, 3.5])
         # the swarm as the thesis' law places it: the pentagon scaled by kappa, single file at or below lam * r
         width = upper - lower
-        mode = "formation" if width > prm.lam * radius else "tailgating"
+        mode: Mode = "formation" if width > prm.lam * radius else "tailgating"
         kappa = kappa_law(width, wf, radius) if mode == "formation" else 0.0
         centre = np.array([cx, 0.5 * (lower + upper)])
         pos = centre + (kappa * slots if mode == "formation" else file_) + rng.normal(0.0, 0.05, slots.shape)
@@ -216,7 +217,7 @@ def main(argv: list[str]) -> int:
     return 0
 
 
-def _sections():
+def _sections() -> tuple[MissionSpec, FormationSpec, VehicleSpec]:
     sc = load_scenario(SCENARIO)
     return sc.mission, sc.planned_formation(), sc.vehicle
 
