@@ -114,7 +114,7 @@ class Client:
 
     def mode(self) -> str:
         hb = self.latest.get("HEARTBEAT")
-        return self.dialect.mode_name(hb.custom_mode) if hb is not None else "none"  # type: ignore[attr-defined]
+        return self.dialect.decode_mode(hb.custom_mode)[1] if hb is not None else "none"  # type: ignore[attr-defined]
 
     def armed(self) -> bool:
         return bool(self.msg("HEARTBEAT").base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -130,7 +130,7 @@ class Client:
         return ack.result
 
     def set_mode(self, name: str) -> int:
-        return self.command(mav.MAV_CMD_DO_SET_MODE, *self.dialect.set_mode_params(name))
+        return self.command(mav.MAV_CMD_DO_SET_MODE, *self.dialect.mode_params(name))
 
 
 def wait_first_heartbeat(client: Client, timeout: float = 5.0) -> None:

@@ -1,14 +1,16 @@
 """ArduPilot Copter dialect: HEARTBEAT.custom_mode is the Copter mode number, set by DO_SET_MODE param2.
 
-The companion flies in GUIDED (velocity setpoints), arms in GUIDED (ArduPilot overwrites a
-mode set while it boots, so the lifecycle confirms GUIDED in the heartbeat before arming)
-and leaves the vehicle in LOITER. Everything ArduPilot-specific about modes lives here.
+The companion flies in GUIDED (velocity setpoints: the OFFBOARD role), arms in GUIDED (ArduPilot
+overwrites a mode set while it boots, so the lifecycle confirms GUIDED in the heartbeat before
+arming) and leaves the vehicle in LOITER (the HOLD role). Everything ArduPilot-specific about
+modes lives here.
 """
 
 from __future__ import annotations
 
 from enum import IntEnum
 
+from companion.flight.state import FlightMode
 from companion.link.dialect import Dialect
 
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1  # DO_SET_MODE param1: param2 is the custom mode
@@ -45,12 +47,39 @@ class CopterMode(IntEnum):
     TURTLE = 28
 
 
-def mode_name(custom_mode: int) -> str:
-    """'guided', 'loiter', ... for a HEARTBEAT.custom_mode; 'unknown(N)' for a number Copter does not define."""
+# The roles of Copter's modes; a mode not here has none (OTHER): circle, flip, throw, follow, ...
+_ROLES = {
+    CopterMode.STABILIZE: FlightMode.MANUAL,
+    CopterMode.ACRO: FlightMode.MANUAL,
+    CopterMode.DRIFT: FlightMode.MANUAL,
+    CopterMode.ALT_HOLD: FlightMode.ALTITUDE,
+    CopterMode.SPORT: FlightMode.ALTITUDE,  # rate-controlled stabilize that holds altitude
+    CopterMode.POSHOLD: FlightMode.POSITION,
+    CopterMode.FLOWHOLD: FlightMode.POSITION,
+    CopterMode.LOITER: FlightMode.HOLD,
+    CopterMode.BRAKE: FlightMode.HOLD,
+    CopterMode.AUTO: FlightMode.MISSION,
+    CopterMode.RTL: FlightMode.RTL,
+    CopterMode.SMART_RTL: FlightMode.RTL,
+    CopterMode.AUTO_RTL: FlightMode.RTL,
+    CopterMode.LAND: FlightMode.LAND,
+    CopterMode.GUIDED: FlightMode.OFFBOARD,  # velocity setpoints (GUIDED_NOGPS takes attitudes: OTHER)
+}
+
+
+def flight_mode(custom_mode: int) -> tuple[FlightMode, str]:
+    """The role and name ('guided', 'loiter', ...) of a HEARTBEAT.custom_mode; UNKNOWN, 'unknown(N)' for a
+    number Copter does not define."""
     try:
-        return CopterMode(custom_mode).name.lower()
+        mode = CopterMode(custom_mode)
     except ValueError:
-        return f"unknown({custom_mode})"
+        return FlightMode.UNKNOWN, f"unknown({custom_mode})"
+    return _ROLES.get(mode, FlightMode.OTHER), mode.name.lower()
+
+
+def mode_name(custom_mode: int) -> str:
+    """Copter's name of a HEARTBEAT.custom_mode, as the simulator and its tests speak."""
+    return flight_mode(custom_mode)[1]
 
 
 def custom_mode_of(name: str) -> int:
@@ -69,13 +98,19 @@ def _takeoff_param7(target_amsl_m: float, home_amsl_m: float) -> float:
 
 DIALECT = Dialect(
     name="ardupilot",
-    flying_mode="guided",
-    # LOITER, not BRAKE: it holds position indefinitely and decelerates smoothly, the mode ArduPilot's
-    # own GCS commands (NAV_LOITER_UNLIM) and failsafes fall back to; BRAKE is a hard stop meant to be left.
-    hold_mode="loiter",
-    arm_mode="guided",
+    flying_mode=FlightMode.OFFBOARD,
+    hold_mode=FlightMode.HOLD,
+    arm_mode=FlightMode.OFFBOARD,
     velocity_type_mask=0x0DC7,  # velocity only: position, acceleration, yaw and yaw rate ignored
-    mode_name=mode_name,
-    set_mode_params=set_mode_params,
+    decode_mode=flight_mode,
+    commanded={
+        FlightMode.OFFBOARD: "guided",
+        # LOITER, not BRAKE: it holds position indefinitely and decelerates smoothly, the mode ArduPilot's
+        # own GCS commands (NAV_LOITER_UNLIM) and failsafes fall back to; BRAKE is a hard stop meant to be left.
+        FlightMode.HOLD: "loiter",
+        FlightMode.LAND: "land",
+        FlightMode.RTL: "rtl",
+    },
+    mode_params=set_mode_params,
     takeoff_param7=_takeoff_param7,
 )

@@ -1,13 +1,14 @@
 """PX4 dialect: flight-mode encoding in HEARTBEAT.custom_mode and the commands that set them.
 
-custom_mode = main_mode << 16 | sub_mode << 24. Everything PX4-specific about modes
-lives here, so a second autopilot dialect is one more file like this one.
+custom_mode = main_mode << 16 | sub_mode << 24. Everything PX4-specific about modes (their
+numbers, names and roles) lives here, so a second autopilot dialect is one more file like this one.
 """
 
 from __future__ import annotations
 
 from enum import IntEnum
 
+from companion.flight.state import FlightMode
 from companion.link.dialect import Dialect
 
 
@@ -38,28 +39,35 @@ def decode_custom_mode(custom_mode: int) -> tuple[int, int]:
     return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
 
 
-_NAMES = {
-    (MainMode.MANUAL, 0): "manual",
-    (MainMode.ALTCTL, 0): "altctl",
-    (MainMode.POSCTL, 0): "posctl",
-    (MainMode.OFFBOARD, 0): "offboard",
-    (MainMode.ACRO, 0): "acro",
-    (MainMode.STABILIZED, 0): "stabilized",
-    (MainMode.AUTO, AutoSubMode.READY): "ready",
-    (MainMode.AUTO, AutoSubMode.TAKEOFF): "takeoff",
-    (MainMode.AUTO, AutoSubMode.LOITER): "hold",
-    (MainMode.AUTO, AutoSubMode.MISSION): "mission",
-    (MainMode.AUTO, AutoSubMode.RTL): "rtl",
-    (MainMode.AUTO, AutoSubMode.LAND): "land",
+# (main, sub) -> (role, PX4's name); a sub mode only under AUTO
+_MODES: dict[tuple[int, int], tuple[FlightMode, str]] = {
+    (MainMode.MANUAL, 0): (FlightMode.MANUAL, "manual"),
+    (MainMode.ALTCTL, 0): (FlightMode.ALTITUDE, "altctl"),
+    (MainMode.POSCTL, 0): (FlightMode.POSITION, "posctl"),
+    (MainMode.OFFBOARD, 0): (FlightMode.OFFBOARD, "offboard"),
+    (MainMode.ACRO, 0): (FlightMode.MANUAL, "acro"),
+    (MainMode.STABILIZED, 0): (FlightMode.MANUAL, "stabilized"),
+    (MainMode.AUTO, AutoSubMode.READY): (FlightMode.READY, "ready"),
+    (MainMode.AUTO, AutoSubMode.TAKEOFF): (FlightMode.TAKEOFF, "takeoff"),
+    (MainMode.AUTO, AutoSubMode.LOITER): (FlightMode.HOLD, "hold"),
+    (MainMode.AUTO, AutoSubMode.MISSION): (FlightMode.MISSION, "mission"),
+    (MainMode.AUTO, AutoSubMode.RTL): (FlightMode.RTL, "rtl"),
+    (MainMode.AUTO, AutoSubMode.LAND): (FlightMode.LAND, "land"),
 }
-_BY_NAME = {name: key for key, name in _NAMES.items()}
+_BY_NAME = {name: key for key, (_role, name) in _MODES.items()}
 
 
-def mode_name(custom_mode: int) -> str:
+def flight_mode(custom_mode: int) -> tuple[FlightMode, str]:
+    """The role and PX4's name of a HEARTBEAT.custom_mode; UNKNOWN, 'unknown(main,sub)' for one PX4 does not define."""
     main, sub = decode_custom_mode(custom_mode)
     if main != MainMode.AUTO:
         sub = 0
-    return _NAMES.get((main, sub), f"unknown({main},{sub})")
+    return _MODES.get((main, sub), (FlightMode.UNKNOWN, f"unknown({main},{sub})"))
+
+
+def mode_name(custom_mode: int) -> str:
+    """PX4's name of a HEARTBEAT.custom_mode ('offboard', 'hold', ...), as the simulator and its tests speak."""
+    return flight_mode(custom_mode)[1]
 
 
 def custom_mode_of(name: str) -> int:
@@ -80,12 +88,18 @@ def _takeoff_param7(target_amsl_m: float, _home_amsl_m: float) -> float:
 
 DIALECT = Dialect(
     name="px4",
-    flying_mode="offboard",
-    hold_mode="hold",
+    flying_mode=FlightMode.OFFBOARD,
+    hold_mode=FlightMode.HOLD,
     arm_mode=None,
     velocity_type_mask=0x09C7,  # velocity + yaw; position, acceleration and yaw rate ignored
-    mode_name=mode_name,
-    set_mode_params=set_mode_params,
+    decode_mode=flight_mode,
+    commanded={
+        FlightMode.OFFBOARD: "offboard",
+        FlightMode.HOLD: "hold",
+        FlightMode.LAND: "land",
+        FlightMode.RTL: "rtl",
+    },
+    mode_params=set_mode_params,
     takeoff_param7=_takeoff_param7,
 )
 
