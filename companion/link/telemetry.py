@@ -1,92 +1,105 @@
-"""What the autopilot last told us, and its conversion into the shared ENU frame.
+"""What the autopilot last told us, kept as a `VehicleState`: the backends' one place for checking it.
 
-The reader thread fills a `Telemetry`; the daemon takes a consistent copy each tick.
-Position comes from GLOBAL_POSITION_INT (never LOCAL_POSITION_NED: every autopilot has
-its own local origin), converted with the swarm's geodetic origin.
+Both backends feed a `Telemetry` from their receive threads (pymavlink messages through
+`apply`, MAVSDK's callbacks through the setters `apply` uses) and hand out its `state`, a
+frozen snapshot replaced on every update, so the snapshot is consistent without a copy.
+Everything is converted as it arrives: position from GLOBAL_POSITION_INT (never
+LOCAL_POSITION_NED: every autopilot has its own local origin) with the swarm's geodetic
+origin, NED to ENU, the heartbeat's mode through the dialect, a body-frame obstacle scan
+with the heading known when it came.
+
+A value no vehicle reports (NaN yaw, a latitude past a pole, a charge above 100 %) is
+dropped and counted in `rejected`, so the last good value stays and nothing non-finite
+reaches the flight core.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
-from companion.frames import GeoOrigin, ned_to_enu
+from companion.flight.state import VehicleState
+from companion.frames import GeoOrigin, heading_ned, ned_to_enu
+from companion.link.dialect import Dialect
+from companion.link.obstacle_distance import obstacle_scan
+from companion.link.protocol import LinkCounters
 
 _SAFETY_ARMED = 128  # MAV_MODE_FLAG_SAFETY_ARMED in HEARTBEAT.base_mode
+_LANDED_IN_AIR = 2  # MAV_LANDED_STATE_IN_AIR
+_BATTERY_UNKNOWN = -1  # battery_remaining of an autopilot that does not know its charge
 
 
-@dataclass
 class Telemetry:
-    heartbeat_at: float = -math.inf  # monotonic time of the last autopilot heartbeat
-    custom_mode: int = 0
-    armed: bool = False
-    landed_state: int = 0  # MAV_LANDED_STATE
-    global_at: float = -math.inf
-    lat_deg: float = math.nan
-    lon_deg: float = math.nan
-    alt_amsl_m: float = math.nan
-    home_amsl_m: float = math.nan  # from GLOBAL_POSITION_INT: alt - relative_alt
-    velocity_ned: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    local_ned: np.ndarray = field(
-        default_factory=lambda: np.full(3, np.nan)
-    )  # autopilot's own origin: diagnostics only
-    yaw_ned: float = 0.0  # rad, clockwise from north
-    battery_pct: float | None = None  # remaining charge, from BATTERY_STATUS / SYS_STATUS (None: unknown)
-    obstacle_at: float = -math.inf
-    obstacle: object | None = None  # the last OBSTACLE_DISTANCE message
-    unsigned: int = 0  # signing on: messages dropped for carrying no signature
-    bad_signature: int = 0  # signing on: messages dropped for a signature not made with our key (or replayed)
-    malformed: int = 0  # bytes from the autopilot that did not parse
-    rejected: int = 0  # messages that parsed but hold values no vehicle reports (NaN yaw, latitude past a pole)
+    def __init__(self, origin: GeoOrigin, dialect: Dialect) -> None:
+        self.origin, self.dialect = origin, dialect
+        self.state = VehicleState()
+        self.malformed = 0  # bytes from the autopilot that did not parse
+        self.unsigned = 0  # signing on: messages dropped for carrying no signature
+        self.bad_signature = 0  # signing on: messages dropped for a signature not made with our key (or replayed)
+        self.rejected = 0  # messages that parsed but hold values no vehicle reports
 
-    def apply(self, msg, now: float) -> None:
-        """Take in one message from the autopilot (pymavlink's, already known to come from it) at monotonic `now`.
+    def _set(self, **changes: Any) -> None:
+        self.state = dataclasses.replace(self.state, **changes)
 
-        A value the controller would see that no vehicle can report is dropped with its message and
-        counted, so the last good value stays and nothing non-finite reaches the controller.
-        """
+    def counters(self) -> LinkCounters:
+        return LinkCounters(self.malformed, self.unsigned, self.bad_signature, self.rejected)
+
+    # --- one setter per thing an autopilot reports ------------------------------------
+    def heartbeat(self, base_mode: int, custom_mode: int, now: float) -> None:
+        mode, name = self.dialect.decode_mode(custom_mode)
+        self._set(heartbeat_at=now, mode=mode, mode_name=name, armed=bool(base_mode & _SAFETY_ARMED))
+
+    def position(self, lat_deg: float, lon_deg: float, alt_amsl_m: float, home_amsl_m: float) -> bool:
+        """Whether the fix was taken (False: rejected)."""
+        if not (-90.0 <= lat_deg <= 90.0 and -180.0 <= lon_deg <= 180.0):
+            self.rejected += 1
+            return False
+        self._set(position=self.origin.to_enu(lat_deg, lon_deg, alt_amsl_m), home_up=home_amsl_m - self.origin.alt_m)
+        return True
+
+    def velocity(self, velocity_ned: np.ndarray) -> None:
+        self._set(velocity=ned_to_enu(velocity_ned))
+
+    def heading(self, yaw_ned: float) -> None:
+        """`yaw_ned` in rad clockwise from north."""
+        if not math.isfinite(yaw_ned):
+            self.rejected += 1
+            return
+        self._set(yaw=heading_ned(yaw_ned))  # the reflection between the two conventions is its own inverse
+
+    def landed_state(self, landed_state: int) -> None:
+        self._set(airborne=landed_state == _LANDED_IN_AIR)
+
+    def battery(self, remaining_pct: float) -> None:
+        """-1 or NaN: the autopilot does not know (the last value stays unknown or as it was)."""
+        if remaining_pct == _BATTERY_UNKNOWN or math.isnan(remaining_pct):
+            return
+        if not 0.0 <= remaining_pct <= 100.0:
+            self.rejected += 1
+            return
+        self._set(battery_pct=float(remaining_pct))
+
+    def obstacle_distance(self, fields: Mapping[str, Any], now: float) -> None:
+        self._set(obstacle=obstacle_scan(fields, self.state.yaw, now))
+
+    # --- pymavlink's messages ------------------------------------------------------------
+    def apply(self, msg: Any, now: float) -> None:
+        """Take in one pymavlink message (already known to come from the autopilot) at monotonic `now`."""
         kind = msg.get_type()
         if kind == "HEARTBEAT":
-            self.heartbeat_at = now
-            self.custom_mode = msg.custom_mode
-            self.armed = bool(msg.base_mode & _SAFETY_ARMED)
+            self.heartbeat(msg.base_mode, msg.custom_mode, now)
         elif kind == "GLOBAL_POSITION_INT":
-            lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
-            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-                self.rejected += 1
-                return
-            self.global_at = now
-            self.lat_deg, self.lon_deg, self.alt_amsl_m = lat, lon, msg.alt * 1e-3
-            self.home_amsl_m = (msg.alt - msg.relative_alt) * 1e-3
-            self.velocity_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 0.01
-        elif kind == "LOCAL_POSITION_NED":
-            self.local_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
+            if self.position(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, (msg.alt - msg.relative_alt) * 1e-3):
+                self.velocity(np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 0.01)
         elif kind == "ATTITUDE":
-            if not math.isfinite(msg.yaw):
-                self.rejected += 1
-                return
-            self.yaw_ned = msg.yaw
+            self.heading(msg.yaw)
         elif kind == "EXTENDED_SYS_STATE":
-            self.landed_state = msg.landed_state
+            self.landed_state(msg.landed_state)
         elif kind in ("BATTERY_STATUS", "SYS_STATUS"):
-            if 0 <= msg.battery_remaining <= 100:  # -1: the autopilot does not know
-                self.battery_pct = float(msg.battery_remaining)
+            self.battery(msg.battery_remaining)
         elif kind == "OBSTACLE_DISTANCE":
-            self.obstacle_at, self.obstacle = now, msg
-
-    @property
-    def has_position(self) -> bool:
-        return math.isfinite(self.lat_deg) and math.isfinite(self.lon_deg)
-
-    def position_enu(self, origin: GeoOrigin) -> np.ndarray:
-        return origin.to_enu(self.lat_deg, self.lon_deg, self.alt_amsl_m)
-
-    def velocity_enu(self) -> np.ndarray:
-        return ned_to_enu(self.velocity_ned)
-
-    @property
-    def yaw_enu(self) -> float:
-        """Heading as an ENU angle: counter-clockwise from east."""
-        return math.pi / 2.0 - self.yaw_ned
+            self.obstacle_distance(msg.to_dict(), now)
