@@ -1,9 +1,9 @@
 """The autopilot link over pymavlink: handshake, telemetry, commands and offboard setpoints.
 
-One reader thread keeps a `Telemetry` snapshot fresh and routes COMMAND_ACKs; one
-heartbeat thread announces this companion (MAV_TYPE_ONBOARD_CONTROLLER, component 191)
-at 1 Hz. Everything the daemon sends goes through the small methods below, in ENU,
-converted to NED here and nowhere else.
+One reader thread feeds a `Telemetry` (the `VehicleState` snapshot) and routes COMMAND_ACKs;
+one heartbeat thread announces this companion (MAV_TYPE_ONBOARD_CONTROLLER, component 191)
+at 1 Hz. Everything the daemon sends goes through the small methods below, in ENU and
+metres above the shared origin, converted to NED and the dialect's altitudes here.
 
 With a signing key (MAVLink 2 signing, `companion.link.signing`) everything sent is signed
 and what the autopilot sends unsigned or badly signed is dropped and counted; the first
@@ -12,13 +12,11 @@ drop of each kind is also said on stderr, since a wrong key otherwise looks like
 
 from __future__ import annotations
 
-import copy
 import math
 import os
 import sys
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -27,9 +25,11 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from companion.errors import UserError  # noqa: E402
-from companion.frames import enu_to_ned, heading_ned  # noqa: E402
+from companion.flight.state import FlightMode, VehicleState  # noqa: E402
+from companion.frames import GeoOrigin, enu_to_ned, heading_ned  # noqa: E402
 from companion.link import signing  # noqa: E402
 from companion.link.dialect import Dialect  # noqa: E402
+from companion.link.protocol import CommandResult, LinkCounters  # noqa: E402
 from companion.link.telemetry import Telemetry  # noqa: E402
 from companion.link.tlog import TlogWriter  # noqa: E402
 
@@ -40,35 +40,29 @@ COMMAND_TIMEOUT_S = 0.5
 SIGNING_LINK_ID = 1  # not 0: pymavlink would adopt the autopilot's link id on a 0
 
 
-@dataclass(frozen=True)
-class CommandResult:
-    command: int
-    result: int | None  # MAV_RESULT, None when no ACK came back
-
-    @property
-    def accepted(self) -> bool:
-        return self.result == mav.MAV_RESULT_ACCEPTED
-
-    def describe(self) -> str:
-        if self.result is None:
-            return "no COMMAND_ACK"
-        return mav.enums["MAV_RESULT"][self.result].name
+def result_name(result: int) -> str:
+    """A MAV_RESULT as `CommandResult` names it: 'ACCEPTED', 'DENIED', ...; 'MAV_RESULT 42' for a number
+    this MAVLink does not define."""
+    entry = mav.enums["MAV_RESULT"].get(result)
+    return entry.name.removeprefix("MAV_RESULT_") if entry is not None else f"MAV_RESULT {result}"
 
 
 class MavlinkLink:
-    """A connection to one autopilot speaking `dialect`, e.g. url 'udpin:0.0.0.0:14540'; `signing_key`: 32 bytes."""
+    """A connection to one autopilot speaking `dialect`, e.g. url 'udpin:0.0.0.0:14540'; positions relative to
+    `origin`; `signing_key`: 32 bytes."""
 
     def __init__(
         self,
         url: str,
         source_system: int,
         dialect: Dialect,
+        origin: GeoOrigin,
         source_component: int = mav.MAV_COMP_ID_ONBOARD_COMPUTER,
         baud: int | None = None,
         tlog: Path | None = None,
         signing_key: bytes | None = None,
     ):
-        self.dialect = dialect
+        self.dialect, self.origin = dialect, origin
         try:
             self._conn = mavutil.mavlink_connection(
                 url,
@@ -90,7 +84,7 @@ class MavlinkLink:
             self._conn.mav.set_send_callback(lambda msg: self._tlog.record(bytes(msg.get_msgbuf())))
         self._send_lock = threading.Lock()
         self._state_lock = threading.Lock()
-        self._telemetry = Telemetry()
+        self._telemetry = Telemetry(origin, dialect)
         self._acks: dict[int, int] = {}
         self._ack_cond = threading.Condition(self._state_lock)
         self.target_system = 0
@@ -151,10 +145,13 @@ class MavlinkLink:
             print(f"autopilot link: dropped {signing.describe(msg)}: {fix}; every such message is dropped and counted",
                   file=sys.stderr, flush=True)  # fmt: skip
 
-    def telemetry(self) -> Telemetry:
-        """A consistent copy of the latest telemetry."""
+    def state(self) -> VehicleState:
         with self._state_lock:
-            return copy.copy(self._telemetry)
+            return self._telemetry.state
+
+    def counters(self) -> LinkCounters:
+        with self._state_lock:
+            return self._telemetry.counters()
 
     # --- sending ---------------------------------------------------------------------
     def _send(self, fn_name: str, *args) -> None:
@@ -172,10 +169,10 @@ class MavlinkLink:
                 "heartbeat_send", mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE
             )
 
-    def command(self, command: int, *params: float, retries: int = COMMAND_RETRIES) -> CommandResult:
+    def _command(self, what: str, command: int, *params: float) -> CommandResult:
         """COMMAND_LONG with retries until a COMMAND_ACK arrives (IN_PROGRESS waits further)."""
         p = list(params) + [0.0] * (7 - len(params))
-        for attempt in range(retries):
+        for attempt in range(COMMAND_RETRIES):
             with self._state_lock:
                 self._acks.pop(command, None)
             self._send("command_long_send", self.target_system, mav.MAV_COMP_ID_AUTOPILOT1, command, attempt, *p)
@@ -184,27 +181,33 @@ class MavlinkLink:
                 while time.monotonic() < deadline:
                     result = self._acks.get(command)
                     if result is not None and result != mav.MAV_RESULT_IN_PROGRESS:
-                        return CommandResult(command, result)
+                        return CommandResult(what, result_name(result))
                     self._ack_cond.wait(max(0.0, deadline - time.monotonic()))
-        return CommandResult(command, None)
+        return CommandResult(what, None)
 
     def arm(self) -> CommandResult:
-        return self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        return self._command("arm", mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
 
     def disarm(self) -> CommandResult:
-        return self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+        return self._command("disarm", mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
 
-    def takeoff(self, altitude_amsl_m: float) -> CommandResult:
+    def takeoff(self, altitude_up_m: float) -> CommandResult:
+        """The dialect's param7 (PX4 AMSL, ArduPilot above home) for `altitude_up_m` above the shared origin."""
+        home_up = self.state().home_up
+        home_amsl = math.nan if home_up is None else self.origin.alt_m + home_up
+        param7 = self.dialect.takeoff_param7(self.origin.alt_m + altitude_up_m, home_amsl)
+        if not math.isfinite(param7):  # a NaN would be the autopilot's default altitude, not ours
+            return CommandResult("takeoff", None, "home altitude not known yet")
         nan = math.nan
-        param7 = self.dialect.takeoff_param7(altitude_amsl_m, self.telemetry().home_amsl_m)
-        return self.command(mav.MAV_CMD_NAV_TAKEOFF, -1.0, 0.0, 0.0, nan, nan, nan, param7)
+        return self._command("takeoff", mav.MAV_CMD_NAV_TAKEOFF, -1.0, 0.0, 0.0, nan, nan, nan, param7)
 
     def land(self) -> CommandResult:
-        return self.command(mav.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan)
+        nan = math.nan
+        return self._command("land", mav.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, nan, nan, nan, nan)
 
-    def set_mode(self, name: str) -> CommandResult:
-        flag, main, sub = self.dialect.set_mode_params(name)
-        return self.command(mav.MAV_CMD_DO_SET_MODE, flag, main, sub)
+    def set_mode(self, mode: FlightMode) -> CommandResult:
+        name, params = self.dialect.mode_command(mode)
+        return self._command(f"set_mode {name}", mav.MAV_CMD_DO_SET_MODE, *params)
 
     def send_velocity(self, velocity_enu: np.ndarray, yaw_enu: float) -> None:
         """One offboard velocity setpoint (LOCAL_NED axes; origin-free), holding the given heading."""

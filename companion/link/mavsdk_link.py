@@ -1,26 +1,27 @@
 """The autopilot link over MAVSDK (native 4.x binding): the same interface as `MavlinkLink`.
 
-Threading: MAVSDK's C++ core owns its I/O and callback threads. Its subscriptions write
-into one `Telemetry` under a lock (the daemon copies it each tick, as with pymavlink);
+Threading: MAVSDK's C++ core owns its I/O and callback threads. Its subscriptions feed
+one `Telemetry` under a lock, through the same setters (and checks) as pymavlink's messages;
 commands use the blocking API, on the daemon's command worker, never on the tick. A
 small attach thread waits for the autopilot, so opening the link never blocks the
 daemon: until then the snapshot has no heartbeat and commands answer "no COMMAND_ACK".
 
 Which MAVSDK part does what, and why:
 - Telemetry plugin: position (lat/lon/AMSL, home = AMSL - relative as with
-  GLOBAL_POSITION_INT), NED velocity, local NED, yaw, landed state, battery.
-- Action plugin: arm, disarm, takeoff (MAVSDK sets the autopilot's takeoff altitude
-  itself, per autopilot, so the dialect's param7 is not needed), land. ActionResult is
-  mapped back to MAV_RESULT; a timeout is "no COMMAND_ACK", as in `MavlinkLink`.
+  GLOBAL_POSITION_INT), NED velocity, yaw, landed state, battery.
+- Action plugin: arm, disarm, takeoff (MAVSDK takes the altitude above home and sets the
+  autopilot's takeoff altitude itself, per autopilot, so the dialect's param7 is not
+  needed), land. ActionResult is mapped back to a MAV_RESULT name; a timeout is "no
+  COMMAND_ACK", as in `MavlinkLink`.
 - MavlinkDirect (raw MAVLink): HEARTBEAT, OBSTACLE_DISTANCE, DO_SET_MODE, and the
   velocity setpoints.
-  * Modes: the HEARTBEAT's custom_mode goes into `Telemetry.custom_mode` verbatim and
-    the dialect decodes it, as with pymavlink. MAVSDK's FlightMode enum is its own
-    lossy decoding of that same number (ArduPilot GUIDED comes out as OFFBOARD, modes it
-    does not know as UNKNOWN), so mapping it back would need a second, per-autopilot
-    table that can disagree with the dialect; the heartbeat also gives the arrival time
-    the daemon's link watchdog needs. DO_SET_MODE takes the dialect's parameters, since
+  * Modes: the HEARTBEAT's custom_mode goes to the dialect verbatim, as with pymavlink.
+    MAVSDK's FlightMode enum is its own lossy decoding of that same number (modes it
+    does not know come out as UNKNOWN), so mapping it back would need a second,
+    per-autopilot table that can disagree with the dialect; the heartbeat also gives the
+    arrival time the daemon's link watchdog needs. DO_SET_MODE takes the dialect's parameters, since
     Action has no "set any mode" and Offboard.start() needs its own setpoint stream.
+  * OBSTACLE_DISTANCE: its JSON fields go to the same conversion as pymavlink's message.
   * Setpoints: one SET_POSITION_TARGET_LOCAL_NED per `send_velocity` call, nothing
     else. The Offboard plugin is not used: it resends the last setpoint at 20 Hz by
     itself and offers no way to stop that without `stop()` (a mode change). Measured
@@ -33,16 +34,14 @@ Which MAVSDK part does what, and why:
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 import re
 import socket
 import threading
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 from mavsdk import ComponentType, Configuration, ConnectionResult, LogLevel, Mavsdk, log_subscribe
@@ -52,16 +51,18 @@ from mavsdk.plugins.telemetry import LandedState
 from mavsdk.plugins.telemetry import Telemetry as TelemetryPlugin
 
 from companion.errors import UserError
-from companion.frames import enu_to_ned, heading_ned
+from companion.flight.state import FlightMode, VehicleState
+from companion.frames import GeoOrigin, enu_to_ned, heading_ned
 from companion.link.dialect import Dialect
-from companion.link.mavlink_link import CommandResult, mav
+from companion.link.mavlink_link import mav, result_name
+from companion.link.protocol import CommandResult, LinkCounters
 from companion.link.telemetry import Telemetry
 
 ATTACH_POLL_S = 0.5  # how long one wait for the autopilot blocks (bounds close())
 CLOSE_WAIT_S = 5.0  # close() waits this long for a command in flight before destroying MAVSDK
 DEFAULT_BAUD = 115200  # as pymavlink, when a serial device comes without a baud rate
 
-# ActionResult -> MAV_RESULT; None: no final COMMAND_ACK came back
+# ActionResult -> MAV_RESULT (named by `result_name`); None: no final COMMAND_ACK came back
 _MAV_RESULT = {
     ActionResult.SUCCESS: mav.MAV_RESULT_ACCEPTED,
     ActionResult.COMMAND_DENIED: mav.MAV_RESULT_DENIED,
@@ -86,16 +87,6 @@ _LANDED = {  # MAVSDK LandedState -> MAV_LANDED_STATE
     LandedState.TAKING_OFF: mav.MAV_LANDED_STATE_TAKEOFF,
     LandedState.LANDING: mav.MAV_LANDED_STATE_LANDING,
 }
-
-
-@dataclass(frozen=True)
-class MavsdkCommandResult(CommandResult):
-    """A `CommandResult` that also names what MAVSDK said (its result enums are coarser than MAV_RESULT)."""
-
-    detail: str = ""
-
-    def describe(self) -> str:
-        return f"{super().describe()} ({self.detail})" if self.detail else super().describe()
 
 
 # --- connection strings -------------------------------------------------------------------
@@ -150,20 +141,22 @@ def _quiet_debug(level: LogLevel, _message: str, _file: str | None, _line: int) 
 
 
 class MavsdkLink:
-    """A connection to one autopilot speaking `dialect` through MAVSDK, e.g. url 'udpin:0.0.0.0:14540'."""
+    """A connection to one autopilot speaking `dialect` through MAVSDK, e.g. url 'udpin:0.0.0.0:14540';
+    positions relative to `origin`."""
 
     def __init__(
         self,
         url: str,
         source_system: int,
         dialect: Dialect,
+        origin: GeoOrigin,
         source_component: int = mav.MAV_COMP_ID_ONBOARD_COMPUTER,
         tlog: Path | None = None,
         baud: int | None = None,
     ):
         if tlog is not None:  # MAVSDK hands out parsed messages, not the packets a .tlog records
             raise UserError('log.tlog: not available with autopilot.backend = "mavsdk" (use "pymavlink")')
-        self.dialect = dialect
+        self.dialect, self.origin = dialect, origin
         self.url = mavsdk_url(url, baud)
         log_subscribe(_quiet_debug)
         config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)  # heartbeats, always
@@ -175,7 +168,7 @@ class MavsdkLink:
             self._mavsdk.destroy()
             raise UserError(f"autopilot.url {url!r}: MAVSDK cannot open {self.url} ({result.name})")
         self._state_lock = threading.Lock()
-        self._telemetry = Telemetry()
+        self._telemetry = Telemetry(origin, dialect)
         self.target_system = 0
         self._system = None  # the discovered autopilot: owns the plugins below
         self._tel: TelemetryPlugin | None = None
@@ -205,7 +198,6 @@ class MavsdkLink:
         direct.subscribe_message("OBSTACLE_DISTANCE", self._on_obstacle)
         tel.subscribe_position(self._on_position)
         tel.subscribe_velocity_ned(self._on_velocity)
-        tel.subscribe_position_velocity_ned(self._on_local)
         tel.subscribe_attitude_euler(self._on_attitude)
         tel.subscribe_landed_state(self._on_landed)
         tel.subscribe_battery(self._on_battery)
@@ -228,119 +220,110 @@ class MavsdkLink:
         if f is None or f.get("type") == mav.MAV_TYPE_GCS:
             return
         with self._state_lock:
-            t = self._telemetry
-            t.heartbeat_at = time.monotonic()
-            t.custom_mode = int(f["custom_mode"])
-            t.armed = bool(int(f["base_mode"]) & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            self._telemetry.heartbeat(int(f["base_mode"]), int(f["custom_mode"]), time.monotonic())
 
     def _on_obstacle(self, msg: MavlinkMessage, _ud) -> None:
         f = self._fields(msg)
-        if f is not None:  # the same field names as pymavlink's message: what `obstacle_points` reads
+        if f is not None:
             with self._state_lock:
-                self._telemetry.obstacle_at, self._telemetry.obstacle = time.monotonic(), SimpleNamespace(**f)
+                self._telemetry.obstacle_distance(f, time.monotonic())
 
     def _on_position(self, p, _ud) -> None:
+        home = p.absolute_altitude_m - p.relative_altitude_m
         with self._state_lock:
-            t = self._telemetry
-            t.global_at = time.monotonic()
-            t.lat_deg, t.lon_deg, t.alt_amsl_m = p.latitude_deg, p.longitude_deg, p.absolute_altitude_m
-            t.home_amsl_m = p.absolute_altitude_m - p.relative_altitude_m
+            self._telemetry.position(p.latitude_deg, p.longitude_deg, p.absolute_altitude_m, home)
 
     def _on_velocity(self, v, _ud) -> None:
         with self._state_lock:
-            self._telemetry.velocity_ned = np.array([v.north_m_s, v.east_m_s, v.down_m_s], dtype=float)
-
-    def _on_local(self, pv, _ud) -> None:
-        p = pv.position
-        with self._state_lock:
-            self._telemetry.local_ned = np.array([p.north_m, p.east_m, p.down_m], dtype=float)
+            self._telemetry.velocity(np.array([v.north_m_s, v.east_m_s, v.down_m_s], dtype=float))
 
     def _on_attitude(self, e, _ud) -> None:
         with self._state_lock:
-            self._telemetry.yaw_ned = math.radians(e.yaw_deg)
+            self._telemetry.heading(math.radians(e.yaw_deg))
 
     def _on_landed(self, state, _ud) -> None:
         with self._state_lock:
-            self._telemetry.landed_state = _LANDED.get(state, mav.MAV_LANDED_STATE_UNDEFINED)
+            self._telemetry.landed_state(_LANDED.get(state, mav.MAV_LANDED_STATE_UNDEFINED))
 
     def _on_battery(self, b, _ud) -> None:
-        pct = b.remaining_percent
         with self._state_lock:
-            self._telemetry.battery_pct = float(pct) if math.isfinite(pct) and pct >= 0.0 else None
+            self._telemetry.battery(b.remaining_percent)
 
-    def telemetry(self) -> Telemetry:
-        """A consistent copy of the latest telemetry."""
+    def state(self) -> VehicleState:
         with self._state_lock:
-            return copy.copy(self._telemetry)  # the callbacks replace arrays, never change them in place
+            return self._telemetry.state
+
+    def counters(self) -> LinkCounters:
+        with self._state_lock:
+            return self._telemetry.counters()
 
     # --- commands --------------------------------------------------------------------------
-    def _call(self, command: int, fn) -> CommandResult:
-        """Run one blocking MAVSDK request; every outcome is a CommandResult, nothing raises."""
+    def _call(self, what: str, fn: Callable[[Action, MavlinkDirect], str]) -> CommandResult:
+        """Run one blocking MAVSDK request, `fn` giving the MAV_RESULT name; every outcome is a CommandResult."""
         with self._calls_done:
-            if self._closing.is_set() or self._action is None:
+            action, direct = self._action, self._direct
+            if self._closing.is_set() or action is None or direct is None:
                 why = "link closed" if self._closing.is_set() else "autopilot not discovered yet"
-                return MavsdkCommandResult(command, None, why)
+                return CommandResult(what, None, why)
             self._calls += 1
         try:
-            return fn()
+            return CommandResult(what, fn(action, direct))
         except ActionError as exc:
-            return MavsdkCommandResult(command, _MAV_RESULT.get(exc.result, mav.MAV_RESULT_FAILED), exc.result.name)
+            code = _MAV_RESULT.get(exc.result, mav.MAV_RESULT_FAILED)
+            return CommandResult(what, None if code is None else result_name(code), exc.result.name)
         except MavlinkDirectError as exc:
-            return MavsdkCommandResult(command, None, exc.result.name)
+            return CommandResult(what, None, exc.result.name)
         except Exception as exc:  # noqa: BLE001 - a MAVSDK failure must reach the daemon as a result
-            return MavsdkCommandResult(command, None, f"{exc.__class__.__name__}: {exc}")
+            return CommandResult(what, None, f"{exc.__class__.__name__}: {exc}")
         finally:
             with self._calls_done:
                 self._calls -= 1
                 self._calls_done.notify_all()
 
-    def _action_call(self, command: int, *steps) -> CommandResult:
-        def run() -> CommandResult:
+    def _action_call(self, what: str, *steps: Callable[[Action], object]) -> CommandResult:
+        """Action requests in turn; each raises ActionError unless the autopilot accepted it."""
+
+        def run(action: Action, _direct: MavlinkDirect) -> str:
             for step in steps:
-                step()
-            return MavsdkCommandResult(command, mav.MAV_RESULT_ACCEPTED)
+                step(action)
+            return result_name(mav.MAV_RESULT_ACCEPTED)
 
-        return self._call(command, run)
+        return self._call(what, run)
 
-    def command(self, command: int, *params: float) -> CommandResult:
-        """COMMAND_LONG through MavlinkDirect: MAVSDK retries, waits past IN_PROGRESS; params must be finite (JSON)."""
+    def _command(self, what: str, command: int, *params: float) -> CommandResult:
+        """COMMAND_LONG through MavlinkDirect (MAVSDK retries, waits past IN_PROGRESS); params finite (JSON)."""
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
-        if not all(math.isfinite(x) for x in p):
-            return MavsdkCommandResult(command, None, "non-finite parameter: not representable through MavlinkDirect")
 
-        def run() -> CommandResult:
+        def run(_action: Action, direct: MavlinkDirect) -> str:
             fields = {"target_system": self.target_system, "target_component": mav.MAV_COMP_ID_AUTOPILOT1,
                       "command": command, "confirmation": 0, **{f"param{i + 1}": x for i, x in enumerate(p)}}  # fmt: skip
             msg = MavlinkMessage(
                 "COMMAND_LONG", 0, 0, self.target_system, mav.MAV_COMP_ID_AUTOPILOT1, json.dumps(fields)
             )
-            ack = json.loads(self._direct.send_command(msg).fields_json)  # type: ignore[union-attr]
-            return MavsdkCommandResult(command, int(ack["result"]))
+            return result_name(int(json.loads(direct.send_command(msg).fields_json)["result"]))
 
-        return self._call(command, run)
+        return self._call(what, run)
 
     def arm(self) -> CommandResult:
-        return self._action_call(mav.MAV_CMD_COMPONENT_ARM_DISARM, lambda: self._action.arm())
+        return self._action_call("arm", Action.arm)
 
     def disarm(self) -> CommandResult:
-        return self._action_call(mav.MAV_CMD_COMPONENT_ARM_DISARM, lambda: self._action.disarm())
+        return self._action_call("disarm", Action.disarm)
 
-    def takeoff(self, altitude_amsl_m: float) -> CommandResult:
+    def takeoff(self, altitude_up_m: float) -> CommandResult:
         """MAVSDK takes the altitude above home (its takeoff altitude), then MAV_CMD_NAV_TAKEOFF."""
-        above_home = altitude_amsl_m - self.telemetry().home_amsl_m
-        if not math.isfinite(above_home):
-            return MavsdkCommandResult(mav.MAV_CMD_NAV_TAKEOFF, None, "home altitude not known yet")
-        return self._action_call(
-            mav.MAV_CMD_NAV_TAKEOFF,
-            lambda: self._action.set_takeoff_altitude(above_home),
-            lambda: self._action.takeoff(),
-        )
+        home_up = self.state().home_up
+        if home_up is None:
+            return CommandResult("takeoff", None, "home altitude not known yet")
+        above_home = altitude_up_m - home_up
+        return self._action_call("takeoff", lambda a: a.set_takeoff_altitude(above_home), Action.takeoff)
 
     def land(self) -> CommandResult:
-        return self._action_call(mav.MAV_CMD_NAV_LAND, lambda: self._action.land())
+        return self._action_call("land", Action.land)
 
-    def set_mode(self, name: str) -> CommandResult:
-        return self.command(mav.MAV_CMD_DO_SET_MODE, *self.dialect.set_mode_params(name))
+    def set_mode(self, mode: FlightMode) -> CommandResult:
+        name, params = self.dialect.mode_command(mode)
+        return self._command(f"set_mode {name}", mav.MAV_CMD_DO_SET_MODE, *params)
 
     def send_velocity(self, velocity_enu: np.ndarray, yaw_enu: float) -> None:
         """One offboard velocity setpoint, sent once (see the module docstring: no resending behind the daemon)."""

@@ -22,7 +22,7 @@ class CommandResult:
     """How the autopilot answered a command: `result` the MAV_RESULT name ("ACCEPTED", "DENIED", ...),
     None when no answer came; `detail` what the backend adds (MAVSDK's own result)."""
 
-    command: str  # what was asked: "arm", "takeoff", "set_mode offboard", ...
+    command: str  # what was asked: "arm", "takeoff", "set_mode guided" (the autopilot's mode name), ...
     result: str | None
     detail: str = ""
 
@@ -49,7 +49,9 @@ class AutopilotLink(Protocol):
     dialect: Dialect
     target_system: int  # the autopilot's MAVLink system id, 0 until heard
 
-    def state(self) -> VehicleState: ...
+    def state(self) -> VehicleState:
+        """The latest snapshot; it never waits for the autopilot, so it can be taken every tick."""
+        ...
 
     def counters(self) -> LinkCounters: ...
 
@@ -63,7 +65,9 @@ class AutopilotLink(Protocol):
 
     def land(self) -> CommandResult: ...
 
-    def set_mode(self, mode: FlightMode) -> CommandResult: ...
+    def set_mode(self, mode: FlightMode) -> CommandResult:
+        """Enter the dialect's mode for `mode` (ValueError for a role not in `dialect.commanded`)."""
+        ...
 
     def send_velocity(self, velocity_enu: np.ndarray, yaw_enu: float) -> None:
         """One velocity setpoint (ENU, m/s) holding the heading `yaw_enu` (rad, counter-clockwise from east)."""
