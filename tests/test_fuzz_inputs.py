@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 from companion.errors import UserError
 from companion.link.factory import dialect_named
 from companion.link.mavlink_link import MavlinkLink, mav
-from companion.link.obstacle_distance import obstacle_points
+from companion.link.obstacle_distance import obstacle_scan
 from companion.scenario import SCENARIO_DIR, load_scenario
 from sim_bridge.bench.fuzz import (
     FIELD_DIR,
@@ -100,41 +100,44 @@ def test_absurd_and_damaged_mavlink_leave_the_controller_finite_values(receiver:
 
     check()
     assert outcomes["taken"] > 0 and outcomes["dropped or rejected"] > 0
-    t = receiver.telemetry
-    assert np.all(np.isfinite(t.position_enu(ORIGIN))) and math.isfinite(t.yaw_enu)
+    s = receiver.telemetry["px4"].state
+    assert s.position is not None and np.all(np.isfinite(s.position)) and math.isfinite(s.yaw)
 
 
 def test_nan_yaw_and_latitude_past_the_pole_are_dropped_and_counted(receiver: MavlinkReceiver) -> None:
     receiver.push(frame(POSITION))
     receiver.push(frame(ENC.attitude_encode(0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0)))
-    t, before = receiver.telemetry, receiver.telemetry.rejected
+    t = receiver.telemetry["px4"]
+    before = t.rejected
     assert receiver.push(frame(ENC.attitude_encode(0, 0.0, 0.0, math.nan, 0.0, 0.0, 0.0))) == "ATTITUDE rejected"
     assert receiver.push(frame(ENC.global_position_int_encode(0, 2**31 - 1, 0, 0, 0, 0, 0, 0, 0))) == (
         "GLOBAL_POSITION_INT rejected"
     )
     assert t.rejected == before + 2
-    assert t.yaw_ned == pytest.approx(0.5) and t.lat_deg == pytest.approx(47.397742)  # the last good values stay
+    s = t.state  # the last good values stay: heading 0.5 rad east of north, 5 m above the origin
+    assert s.yaw == pytest.approx(math.pi / 2.0 - 0.5) and s.position == pytest.approx([0.0, 0.0, 5.0], abs=1e-6)
 
 
 def test_battery_beyond_100_percent_is_not_taken(receiver: MavlinkReceiver) -> None:
     receiver.push(frame(ENC.sys_status_encode(0, 0, 0, 0, 0, 0, 55, 0, 0, 0, 0, 0, 0)))
-    receiver.push(frame(ENC.sys_status_encode(0, 0, 0, 0, 0, 0, 120, 0, 0, 0, 0, 0, 0)))
-    assert receiver.telemetry.battery_pct == 55.0
+    assert receiver.push(frame(ENC.sys_status_encode(0, 0, 0, 0, 0, 0, 120, 0, 0, 0, 0, 0, 0))) == "SYS_STATUS rejected"
+    assert receiver.push(frame(ENC.sys_status_encode(0, 0, 0, 0, 0, 0, -1, 0, 0, 0, 0, 0, 0))) is None  # unknown
+    assert receiver.telemetry["px4"].state.battery_pct == 55.0
 
 
 @pytest.mark.parametrize("increment_f,offset", [(math.nan, 0.0), (math.inf, 0.0), (5.0, math.nan), (5.0, -math.inf)])
 def test_obstacle_scan_with_non_finite_angles_gives_no_points(increment_f: float, offset: float) -> None:
     """Found by the fuzz: such a scan placed NaN obstacle points in front of the controller."""
     scan = ENC.obstacle_distance_encode(0, 0, [300] * 72, 5, 20, 1000, increment_f, offset, 1)
-    assert obstacle_points(scan, np.zeros(3), 0.0).shape == (0, 2)
+    assert obstacle_scan(scan.to_dict(), 0.0, 0.0).points(np.zeros(3)).shape == (0, 2)
     good = ENC.obstacle_distance_encode(0, 0, [300] * 72, 5, 20, 1000, 5.0, 0.0, 1)
-    assert obstacle_points(good, np.zeros(3), 0.0).shape == (72, 2)
+    assert obstacle_scan(good.to_dict(), 0.0, 0.0).points(np.zeros(3)).shape == (72, 2)
 
 
 @pytest.mark.timeout(60)
 def test_running_link_survives_garbage_and_absurd_frames() -> None:
     """The link's own reader thread, on a real socket: after a burst of bad datagrams it still takes a position."""
-    link = MavlinkLink(f"udpin:127.0.0.1:{PORT + 1}", 1, dialect_named("px4"))
+    link = MavlinkLink(f"udpin:127.0.0.1:{PORT + 1}", 1, dialect_named("px4"), ORIGIN)
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         heartbeat = frame(ENC.heartbeat_encode(2, 12, 0, 0, 4))  # the link follows the system that heartbeats
@@ -144,10 +147,10 @@ def test_running_link_survives_garbage_and_absurd_frames() -> None:
         assert link_still_reads(link, PORT + 1, tx)
         tx.sendto(frame(ENC.attitude_encode(0, 0.0, 0.0, math.nan, 0.0, 0.0, 0.0)), ("127.0.0.1", PORT + 1))
         deadline = time.monotonic() + 2.0
-        while link.telemetry().rejected == 0 and time.monotonic() < deadline:
+        while link.counters().rejected == 0 and time.monotonic() < deadline:
             time.sleep(0.02)
-        t = link.telemetry()
-        assert t.malformed > 0 and t.rejected > 0 and math.isfinite(t.yaw_ned)
+        counters = link.counters()
+        assert counters.malformed > 0 and counters.rejected > 0 and math.isfinite(link.state().yaw)
     finally:
         tx.close()
         link.close()

@@ -7,9 +7,10 @@ Four targets, N seeded cases each (`--cases`, `--seed`: the same seed gives the 
 - mavlink: random bytes, valid frames with absurd fields (NaN/inf yaw, latitude past a pole,
   the largest velocities, OBSTACLE_DISTANCE with odd increments, offsets and ranges), and
   mutated frames, as UDP datagrams to the pymavlink connection the link opens, then into
-  `Telemetry.apply`; what the controller would see (position, velocity, yaw, obstacle points,
-  mode name, battery) must stay finite and in range. The same datagrams also go to a running
-  `MavlinkLink`, which must still take a valid position afterwards.
+  `Telemetry.apply` (once per dialect: their modes differ); the `VehicleState` the flight core
+  would see (position, velocity, yaw, obstacle scan, mode, battery) must stay finite and in
+  range. The same datagrams also go to a running `MavlinkLink`, which must still take a valid
+  position afterwards.
 - scenario / config: the bundled scenarios and the shipped field configs with 1 to 3
   mutations each (deleted keys, wrong types, out-of-range and non-finite numbers, unknown and
   misspelt keys, lists cut, grown or reordered, the text itself damaged), loaded from a file;
@@ -44,12 +45,11 @@ import tomli_w
 
 from companion.bus.wire import MAX_TRAJECTORY_LEN, StateMessage, WireError, decode_neighbour, encode_state
 from companion.daemon.config import load_config, resolved_toml
-from companion.daemon.runner import setup_of
 from companion.errors import UserError, run_cli
+from companion.flight.state import FlightMode, VehicleState
 from companion.frames import GeoOrigin
-from companion.link.factory import dialect_named
+from companion.link.factory import DIALECTS, dialect_named
 from companion.link.mavlink_link import MavlinkLink, mav, mavutil
-from companion.link.obstacle_distance import obstacle_points
 from companion.link.telemetry import Telemetry
 from companion.scenario import SCENARIO_DIR, load_scenario
 from sim_bridge.bench.mutate import (
@@ -68,6 +68,7 @@ TARGETS = ("bus", "mavlink", "scenario", "config")
 DEFAULT_PORT = 41800  # the mavlink target's two UDP ports: this one and the next
 ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
 MAX_RANGE_M = 655.35  # OBSTACLE_DISTANCE: uint16 centimetres
+SECTORS = 72  # OBSTACLE_DISTANCE: distances per scan
 
 
 class Crash(Exception):
@@ -164,50 +165,47 @@ def absurd_message(rng: random.Random, enc: Any) -> Any:
     )  # fmt: skip
 
 
-def controller_view(t: Telemetry) -> None:
-    """What the tick reads from the telemetry must be usable: raise Crash if it is not."""
-    position = np.zeros(3)
-    if t.has_position:
-        if not (-90.0 <= t.lat_deg <= 90.0 and -180.0 <= t.lon_deg <= 180.0):
-            raise Crash(f"position lat {t.lat_deg} lon {t.lon_deg} accepted")
-        position = t.position_enu(ORIGIN)
-        if not (np.all(np.isfinite(position)) and np.all(np.isfinite(t.velocity_enu()))):
-            raise Crash(f"non-finite position {position} or velocity {t.velocity_enu()}")
-    if not math.isfinite(t.yaw_enu):
-        raise Crash(f"non-finite yaw {t.yaw_ned}")
-    if t.battery_pct is not None and not 0.0 <= t.battery_pct <= 100.0:
-        raise Crash(f"battery {t.battery_pct} %")
-    for name in ("px4", "ardupilot"):
-        if not isinstance(dialect_named(name).mode_name(t.custom_mode), str):
-            raise Crash(f"no {name} mode name for custom_mode {t.custom_mode}")
-    if t.obstacle is not None:
-        pts = obstacle_points(t.obstacle, position, t.yaw_enu)
-        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) > len(t.obstacle.distances):
-            raise Crash(f"obstacle points of shape {pts.shape}")
-        if not np.all(np.isfinite(pts)):
+def controller_view(state: VehicleState) -> None:
+    """What the flight core reads from the link must be usable: raise Crash if it is not."""
+    position = np.zeros(3) if state.position is None else state.position
+    if position.shape != (3,) or not (np.all(np.isfinite(position)) and np.all(np.isfinite(state.velocity))):
+        raise Crash(f"position {state.position} or velocity {state.velocity}")
+    if not -math.pi <= state.yaw <= math.pi:
+        raise Crash(f"yaw {state.yaw}")
+    if state.battery_pct is not None and not 0.0 <= state.battery_pct <= 100.0:
+        raise Crash(f"battery {state.battery_pct} %")
+    if state.home_up is not None and not math.isfinite(state.home_up):
+        raise Crash(f"home {state.home_up} m up")
+    if not (isinstance(state.mode, FlightMode) and isinstance(state.mode_name, str)):
+        raise Crash(f"mode {state.mode!r} named {state.mode_name!r}")
+    if (scan := state.obstacle) is not None:
+        if scan.bearings.shape != scan.ranges.shape or scan.ranges.ndim != 1 or len(scan.ranges) > SECTORS:
+            raise Crash(f"a scan of {scan.bearings.shape} bearings and {scan.ranges.shape} ranges")
+        if not (np.all(np.isfinite(scan.bearings)) and np.all((scan.ranges >= 0.0) & (scan.ranges <= MAX_RANGE_M))):
+            raise Crash("a non-finite bearing, or a range beyond the sensor's")
+        if not np.all(np.isfinite(scan.points(position))):
             raise Crash("non-finite obstacle points")
-        if np.any(np.linalg.norm(pts - position[:2], axis=1) > MAX_RANGE_M + 1e-6):
-            raise Crash("an obstacle point beyond the sensor's range")
 
 
 class MavlinkReceiver:
     """The companion's receive path on a real UDP socket: the pymavlink connection as the link opens it
-    (MAVLink 2, robust parsing), then `Telemetry.apply` for what the link hands on."""
+    (MAVLink 2, robust parsing), then `Telemetry.apply` for what the link hands on, for each dialect."""
 
     def __init__(self, port: int):
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1, source_component=191)
         self.conn.mav.robust_parsing = True
         self.address = ("127.0.0.1", port)
         self.tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.telemetry = Telemetry()
+        self.telemetry = {name: Telemetry(ORIGIN, dialect) for name, dialect in DIALECTS.items()}
 
     def push(self, datagram: bytes) -> str | None:
         """Send one datagram and take in all it holds; None if it was all accepted, else what became of it."""
         self.tx.sendto(datagram, self.address)
         select.select([self.conn.port], [], [], 1.0)
         outcome: set[str] = set()
+        px4 = self.telemetry["px4"]
         for _ in range(1000):  # more messages than a datagram holds: the reader would spin on these bytes
-            rejected = self.telemetry.rejected
+            rejected = px4.rejected
             try:
                 msg = self.conn.recv_match(blocking=False)
             except Exception as exc:  # noqa: BLE001 - the link counts these as malformed and reads on
@@ -219,11 +217,12 @@ class MavlinkReceiver:
             if kind == "BAD_DATA":
                 outcome.add("BAD_DATA (counted malformed)")
                 continue
-            if kind != "COMMAND_ACK":
-                self.telemetry.apply(msg, time.monotonic())
-            if self.telemetry.rejected > rejected:
+            for telemetry in self.telemetry.values():
+                if kind != "COMMAND_ACK":
+                    telemetry.apply(msg, time.monotonic())
+                controller_view(telemetry.state)
+            if px4.rejected > rejected:
                 outcome.add(f"{kind} rejected")
-            controller_view(self.telemetry)
         else:
             raise Crash("the parser does not get past this datagram")
         return "; ".join(sorted(outcome)) or None
@@ -251,6 +250,7 @@ def link_still_reads(link: MavlinkLink, port: int, sender: socket.socket) -> boo
     """Whether the running `link` at `port` still takes a valid heartbeat and position (its reader is alive)."""
     enc = mav.MAVLink(None, srcSystem=link.target_system or 1, srcComponent=1)
     lat_e7 = 473977420 + 1234  # a position no fuzz case sends
+    expected = link.origin.to_enu(lat_e7 * 1e-7, 8.545594, 490.0)
     deadline = time.monotonic() + 3.0
     while time.monotonic() < deadline:
         for msg in (
@@ -259,7 +259,8 @@ def link_still_reads(link: MavlinkLink, port: int, sender: socket.socket) -> boo
         ):
             sender.sendto(msg.pack(enc), ("127.0.0.1", port))
         time.sleep(0.05)
-        if link.telemetry().lat_deg == lat_e7 * 1e-7:
+        position = link.state().position
+        if position is not None and np.allclose(position, expected, atol=1e-3):
             return True
     return False
 
@@ -318,6 +319,8 @@ def check_config_file(path: Path) -> str | None:
         check_one_line(str(exc))
         return str(exc)
     _finite_tree(cfg.model_dump(mode="json"), "config")
+    from companion.daemon.runner import setup_of  # the daemon (its bus, its controllers): for this target only
+
     setup = setup_of(cfg)
     _finite_array(np.asarray(setup.offsets), cfg.swarm.size, "formation offsets")
     again = path.with_name("resolved.toml")
@@ -396,7 +399,7 @@ def _run(target: str, cases: int, rng: random.Random, port: int, tally: Tally) -
             tally.take(check_bus_payload, data, _fold(""))
     elif target == "mavlink":
         receiver = MavlinkReceiver(port)
-        link = MavlinkLink(f"udpin:127.0.0.1:{port + 1}", 1, dialect_named("px4"))
+        link = MavlinkLink(f"udpin:127.0.0.1:{port + 1}", 1, dialect_named("px4"), ORIGIN)
         try:
             for data in mavlink_cases(rng, cases):
                 receiver.tx.sendto(data, ("127.0.0.1", port + 1))
