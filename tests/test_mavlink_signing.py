@@ -17,6 +17,7 @@ import tomli_w
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.flight_records import read_flight_log
+from companion.frames import GeoOrigin
 from companion.link import px4, signing
 from companion.link.mavlink_link import MavlinkLink
 from companion.scenario import SCENARIO_DIR, load_scenario
@@ -148,11 +149,12 @@ def test_a_wrong_key_or_no_key_does_not_connect(tmp_path: Path) -> None:
     (tmp_path / "drone-0.toml").write_text(tomli_w.dumps(cfg))
     wrong = subprocess.Popen([sys.executable, "-m", "companion.daemon.main", "--config", str(tmp_path / "drone-0.toml"),
                               "--duration", "2.5"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-    unsigned = MavlinkLink(f"udpin:127.0.0.1:{KEYS_BASE + 1}", 2, px4.DIALECT)
+    origin = GeoOrigin(scenario.origin.lat_deg, scenario.origin.lon_deg, scenario.origin.alt_m)
+    unsigned = MavlinkLink(f"udpin:127.0.0.1:{KEYS_BASE + 1}", 2, px4.DIALECT, origin)
     try:
-        _wait("vehicle 2's telemetry on the link without a key", lambda: unsigned.telemetry().has_position)
+        _wait("vehicle 2's telemetry on the link without a key", lambda: unsigned.state().has_position)
         assert unsigned.arm().result is None  # the vehicle dropped every try: no COMMAND_ACK
-        assert not unsigned.telemetry().armed
+        assert not unsigned.state().armed
         out, err = wrong.communicate(timeout=30)
     finally:
         unsigned.close()

@@ -19,6 +19,7 @@ import pytest
 
 from companion.errors import UserError
 from companion.flight_records import read_flight_log
+from companion.frames import GeoOrigin
 from companion.link import px4
 from companion.link.mavsdk_link import MavsdkLink, mavsdk_url
 from companion.scenario import SCENARIO_DIR, load_scenario
@@ -30,6 +31,7 @@ BASE_GOAL, ZENOH_GOAL = 35540, 35447
 BASE_PILOT, ZENOH_PILOT = 35560, 35448
 SCENARIO = SCENARIO_DIR / "open-field.toml"
 TICK_S = 0.1  # the companion's controller.rate_hz is 10
+ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
 
 
 def truth(path: Path) -> list[dict]:
@@ -152,7 +154,7 @@ def test_pymavlink_urls_become_mavsdk_urls() -> None:
 )
 def test_malformed_url_is_a_user_error_naming_autopilot_url(url: str) -> None:
     with pytest.raises(UserError, match=r"^autopilot\.url "):
-        MavsdkLink(url, source_system=1, dialect=px4.DIALECT)
+        MavsdkLink(url, 1, px4.DIALECT, ORIGIN)
 
 
 def test_unopenable_url_is_a_user_error_naming_autopilot_url() -> None:
@@ -161,4 +163,4 @@ def test_unopenable_url_is_a_user_error_naming_autopilot_url() -> None:
         port = busy.getsockname()[1]
         for url in (f"udpin:127.0.0.1:{port}", "udpin:192.0.2.1:14540", "udpout:no-such-host.invalid:14550"):
             with pytest.raises(UserError, match=r"^autopilot\.url .*MAVSDK cannot open"):
-                MavsdkLink(url, source_system=1, dialect=px4.DIALECT)
+                MavsdkLink(url, 1, px4.DIALECT, ORIGIN)
