@@ -144,7 +144,7 @@ def test_companion_failsafes(tmp_path: Path) -> None:
     assert "controller failing" in why("controller") and why("controller").endswith(": hold")
     assert "every neighbour lost" in why("pair-a")
     left = [r for r in read_flight_log(logs["pair-b"]) if r["kind"] == "command" and r["what"] == "hold on shutdown"]
-    assert left and left[0]["result"] == "MAV_RESULT_ACCEPTED", "SIGTERM in flight leaves the vehicle in hold"
+    assert left and left[0]["result"] == "ACCEPTED", "SIGTERM in flight leaves the vehicle in hold"
 
     pilot = read_flight_log(logs["pilot"])
     over = [r for r in pilot if r["kind"] == "phase" and r["phase"] == "overridden"]

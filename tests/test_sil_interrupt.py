@@ -48,8 +48,7 @@ def test_ctrl_c_stops_everything_and_leaves_vehicles_safe(tmp_path: Path) -> Non
         records = [json.loads(line) for line in log.read_text().splitlines()]
         assert records[-1]["kind"] == "shutdown"
         assert any(
-            r["kind"] == "command" and r["what"] == "hold on shutdown" and r["result"] == "MAV_RESULT_ACCEPTED"
-            for r in records
+            r["kind"] == "command" and r["what"] == "hold on shutdown" and r["result"] == "ACCEPTED" for r in records
         )
     track = read_truth(out / "truth.csv", 3)
     assert (track.mode[-1] == "hold").all(), f"vehicles must be left in hold, not {track.mode[-1]}"
