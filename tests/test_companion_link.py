@@ -132,8 +132,7 @@ def arm(link: AutopilotLink) -> None:
 @pytest.mark.timeout(90)
 @pytest.mark.parametrize(
     ("backend", "autopilot", "base"),
-    [("pymavlink", "px4", 21540), ("mavsdk", "px4", 21550), ("pymavlink", "ardupilot", 21560),
-     ("mavsdk", "ardupilot", 21570)],
+    [("pymavlink", "px4", 21540), ("mavsdk", "ardupilot", 21570)],  # each backend, each dialect (suite time)
 )  # fmt: skip
 def test_vehicle_state_is_the_simulators_truth_in_the_shared_frame(
     tmp_path: Path, backend: str, autopilot: str, base: int

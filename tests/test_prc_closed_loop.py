@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from companion.flight.settings import SafetySection
 from companion.scenario import load_scenario
 from sim_bridge.eval.harness import Flight, fly_many
 
@@ -45,7 +46,11 @@ def flights(passage: str) -> list[Flight]:
         try:
             sc = load_scenario(SCENARIOS / f"{passage}.toml")
             assert sc.swarm.drones == 5
-            _cache[passage] = fly_many(sc, CONTROLLER, SEEDS, workers=2, time_limit=TIME_LIMIT_S)
+            # the controller alone (safety.filter = false, as for a flight test of a controller): what it
+            # achieves by itself; `swarm-sil eval` measures it with the filter on, as it flies
+            _cache[passage] = fly_many(
+                sc, CONTROLLER, SEEDS, workers=2, time_limit=TIME_LIMIT_S, safety=SafetySection(filter=False)
+            )
         except Exception as exc:
             _cache[passage] = f"{passage} with {CONTROLLER!r} did not fly: {type(exc).__name__}: {exc}"
     got = _cache[passage]
