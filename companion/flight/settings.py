@@ -82,7 +82,6 @@ class FlightSettings:
     envelope: SafetyEnvelope | None  # None: the safety filter is off (flight tests of a controller alone)
     max_speed: float  # every command is bounded to this (horizontal) and max_vertical_speed
     max_vertical_speed: float
-    silent_forget_s: float
     heartbeat_timeout_s: float
     arm_mode: FlightMode | None  # the mode to confirm before arming (ArduPilot: GUIDED); None: any
     use_autopilot_scan: bool  # take the autopilot's range scan (OBSTACLE_DISTANCE)
@@ -142,7 +141,6 @@ def flight_settings(
         envelope=safety_envelope(safety, setup.radius) if safety.filter else None,
         max_speed=safety.max_speed_mps,
         max_vertical_speed=safety.max_vertical_speed_mps,
-        silent_forget_s=safety.silent_forget_s,
         heartbeat_timeout_s=heartbeat_timeout_s,
         arm_mode=arm_mode,
         use_autopilot_scan=use_autopilot_scan,

@@ -18,8 +18,9 @@ import numpy as np
 from companion.control.registry import make_controller
 from companion.flight.core import Answer, FlightCore
 from companion.flight.lifecycle import Phase, Want
-from companion.flight.state import FlightMode, VehicleState
+from companion.flight.state import VehicleState
 from companion.frames import GeoOrigin
+from companion.link import px4
 from companion.scenario import Scenario
 from sim_bridge.eval.harness import eval_settings, setups_for, with_seed
 from sim_bridge.eval.logged import LoggedFlight
@@ -31,15 +32,6 @@ from sim_bridge.sim.vehicle import LandedState, Result, Vehicle
 
 GEO = GeoOrigin(47.397742, 8.545594, 488.0)  # any origin: the flight is scored in ENU
 DT = 0.1  # control period, s (5 physics ticks)
-_ROLES = {"posctl": FlightMode.POSITION, "altctl": FlightMode.ALTITUDE, "manual": FlightMode.MANUAL}
-
-
-def role(mode: str) -> FlightMode:
-    """The simulated PX4 commander's mode (its behaviour name) as a FlightMode."""
-    try:
-        return FlightMode(mode)
-    except ValueError:
-        return _ROLES.get(mode, FlightMode.OTHER)
 
 
 class JsbsimFleet:
@@ -58,8 +50,9 @@ class JsbsimFleet:
 
     def vehicle(self, i: int, now: float) -> VehicleState:
         v = self.vehicles[i]
+        mode, name = px4.DIALECT.decode_mode(v.custom_mode)  # what its HEARTBEAT would say, read as the link does
         airborne = v.landed_state == LandedState.IN_AIR
-        return VehicleState(now, role(v.mode), v.mode, v.armed, airborne, v.pos.copy(), v.vel.copy(), v.heading)
+        return VehicleState(now, mode, name, v.armed, airborne, v.pos.copy(), v.vel.copy(), v.heading)
 
     def carry_out(self, i: int, want: Want, now: float) -> Answer:
         v = self.vehicles[i]
