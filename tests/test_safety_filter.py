@@ -72,6 +72,35 @@ def test_a_drone_commanded_out_of_the_geofence_stays_inside():
     assert track[:, 0, 1].min() > -5.0 + ENV.radius - 1e-3
 
 
+def test_a_neighbour_handed_to_its_autopilot_ahead_is_not_counted_on_to_make_room():
+    """Drone 1, 0.8 m ahead, flies at 1 m/s, then its companion hands it to the autopilot's hold: it brakes and no
+    longer filters, while the state drone 0 hears (a tick late, as over the bus) still carries the plan it flew.
+    Trusted to follow that plan and share the correction, drone 1 lets drone 0 close below the separation;
+    seen as not cooperating (the bus's IN_MISSION bit), drone 0 stops in time."""
+
+    def fly(trusted: bool) -> float:
+        guard = SafetyFilter(ENV)
+        pos, vel = np.array([[0.0, 0.0, 5.0], [0.8, 0.0, 5.0]]), np.array([[1.0, 0, 0], [1.0, 0, 0]])
+        heard = None
+        gaps = []
+        for k in range(40):
+            t = k * DT
+            held = t >= 1.0
+            ahead = () if heard is None else (heard,)
+            cmd0 = guard.apply(Observation(t, pos[0].copy(), vel[0].copy(), ahead), np.array([1.0, 0, 0])).velocity
+            plan = pos[1] + np.outer(np.arange(1, 21) * DT, [1.0, 0.0, 0.0])  # its controller's, flown or not
+            heard = NeighbourState(1, t, pos[1].copy(), vel[1].copy(), trajectory=plan, trajectory_dt=DT,
+                                   cooperative=trusted or not held)  # fmt: skip
+            cmds = np.array([cmd0, np.zeros(3) if held else np.array([1.0, 0, 0])])  # the hold brakes drone 1
+            for _ in range(SUB):
+                pos, vel = plant_step(pos, vel, cmds, DT / SUB, PLANT_TAU, PLANT_MAX_ACCEL_XY, PLANT_MAX_ACCEL_Z)
+                gaps.append(float(np.linalg.norm(pos[1] - pos[0])))
+        return min(gaps)
+
+    assert fly(trusted=True) < ENV.min_separation - 0.05
+    assert fly(trusted=False) >= ENV.min_separation - 0.01
+
+
 def test_a_silent_neighbour_is_kept_clear_of_where_it_may_be():
     # drone 1 was heard hovering 4 m ahead, 3 s ago: its disc has grown by 1.5 m (the cap)
     last = NeighbourState(1, 0.0, np.array([4.0, 0.0, 5.0]), np.zeros(3))

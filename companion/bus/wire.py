@@ -102,7 +102,7 @@ class StateMessage:
     trajectory_dt: float = 0.0
 
     def to_neighbour(self) -> NeighbourState:
-        """The controller's view of this message (drops seq and health, which are bus concerns)."""
+        """The controller's view of this message (drops seq; of health, only whether the drone is in its mission)."""
         return NeighbourState(
             drone_id=self.drone_id,
             t=self.t,
@@ -112,6 +112,7 @@ class StateMessage:
             kappa=float(self.kappa),
             trajectory=np.asarray(self.trajectory, dtype=float).reshape(-1, 3),
             trajectory_dt=float(self.trajectory_dt),
+            cooperative=bool(self.health & Health.IN_MISSION),
         )
 
 
@@ -252,5 +253,5 @@ def decode_state(data: bytes | bytearray | memoryview) -> StateMessage:
 def decode_neighbour(data: bytes | bytearray | memoryview) -> tuple[NeighbourState, int]:
     """`decode_state(data).to_neighbour()` and the message's seq, without the StateMessage in between
     (the receive path does this for every neighbour's every message); the same checks and WireErrors."""
-    drone_id, seq, t, _health, pos, vel, mode, kappa, traj, traj_dt = _decode(data)
-    return NeighbourState(drone_id, t, pos, vel, mode, kappa, traj, traj_dt), seq
+    drone_id, seq, t, health, pos, vel, mode, kappa, traj, traj_dt = _decode(data)
+    return NeighbourState(drone_id, t, pos, vel, mode, kappa, traj, traj_dt, bool(health & Health.IN_MISSION)), seq

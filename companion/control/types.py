@@ -29,6 +29,9 @@ class NeighbourState:
     kappa: float = 1.0
     trajectory: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     trajectory_dt: float = 0.0
+    # its companion flies it, behind its own safety filter; False: handed to its autopilot (holding, landing,
+    # at the goal, not yet started), which neither follows the trajectory nor makes room
+    cooperative: bool = True
 
     def position_at(self, t: float) -> np.ndarray:
         """Where this neighbour is expected at time t: its shared prediction, else constant velocity."""

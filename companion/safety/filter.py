@@ -10,6 +10,9 @@ c tau + c^2 / (2 a) = h. A barrier already crossed (h < 0) asks for moving back 
 - Neighbours share a pair's barrier (reciprocal, as ORCA): each makes half of the change in
   their relative velocity the barrier asks for; when the pair already closes faster than
   allowed, the drone takes it all (the other may not be filtering).
+- A neighbour whose companion handed it to its autopilot (not `cooperative`: holding at the goal,
+  landing, after an operator's hold) makes no room and brakes now: it is kept where braking at
+  `brake_accel` from its last state takes it, and this drone takes the whole change.
 - Range points count where they are nearest: a wall's points ahead along it are not in the
   way of a drone flying parallel to it, so only points nearer than the others within
   POINT_WINDOW_RAD of bearing (each wall's foot, a corner) are barriers.
@@ -152,11 +155,16 @@ class SafetyFilter:
         def level(states: Sequence[NeighbourState]) -> list[NeighbourState]:
             return [s for s in states if abs(float(s.position[2]) - p[2]) <= env.min_separation + env.vertical_clear]
 
-        for s in level(obs.neighbours):
+        cooperating = [s for s in obs.neighbours if s.cooperative]
+        for s in level(cooperating):
             n, h = _away(p[:2], np.asarray(s.position_at(obs.t), dtype=float)[None, :2], env.min_separation)
             v_j = np.asarray(s.velocity, dtype=float)[:2]
             c = speed(n, h, v_j)
             add(n, np.maximum(0.5 * (n @ v_own + n @ v_j - c), n @ v_j - c), f"neighbour {s.drone_id}")
+        for s in level([s for s in obs.neighbours if not s.cooperative]):
+            q, v_q = silent_state(s, obs.t, 0.0, env.brake_accel)  # its autopilot brakes from its last state
+            n, h = _away(p[:2], q[None], env.min_separation)
+            add(n, n @ v_q - speed(n, h, v_q), f"neighbour {s.drone_id}")
         for s in level(silent):
             q, v_q = silent_state(s, obs.t, env.silent_coast_s, env.brake_accel)
             grown = min(env.silent_growth * max(obs.t - s.t, 0.0), env.silent_max_growth)

@@ -191,7 +191,10 @@ def fly_loop(
             row.append(tick.record)
             if tick.publish:
                 d, r = tick.decision, tick.record
-                now_states.append(NeighbourState(i, now, r.p, r.v, d.mode, d.kappa, d.trajectory, d.trajectory_dt))
+                flying = core.phase == Phase.MISSION  # as the bus's IN_MISSION health bit says it
+                now_states.append(
+                    NeighbourState(i, now, r.p, r.v, d.mode, d.kappa, d.trajectory, d.trajectory_dt, flying)
+                )
         published.append(now_states)
         if len(published) > neighbour_delay:
             published.popleft()
