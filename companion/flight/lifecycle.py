@@ -54,6 +54,10 @@ class Phase(StrEnum):
 STREAMING = frozenset({Phase.PRIMING, Phase.ENTERING_OFFBOARD, Phase.MISSION})
 # phases in which the vehicle is expected to be in offboard, so another mode means an override
 OFFBOARD_EXPECTED = frozenset({Phase.MISSION})
+# modes the companion never asks for: the vehicle in one is a pilot's (manual, altitude, position) or its
+# autopilot's own failsafe or mission (land, rtl, mission)
+OTHERS_MODES = frozenset({FlightMode.MANUAL, FlightMode.ALTITUDE, FlightMode.POSITION, FlightMode.MISSION,
+                          FlightMode.RTL, FlightMode.LAND})  # fmt: skip
 # phases that end the flight for this companion
 TERMINAL = frozenset({Phase.DONE, Phase.OVERRIDDEN, Phase.FAILSAFE, Phase.FAILED})
 # phases in which the operator put the vehicle in an autopilot mode; on the ground again, they wait for a start
@@ -154,6 +158,11 @@ def advance(
         return Step(Phase.LINK_LOST, "autopilot heartbeat lost: not commanding")
     if phase in OFFBOARD_EXPECTED and v.mode != FlightMode.OFFBOARD:
         return Step(Phase.OVERRIDDEN, f"vehicle left {FlightMode.OFFBOARD} for {v.mode_name or v.mode}: hands off")
+    if v.mode in OTHERS_MODES and (
+        phase in (Phase.PRIMING, Phase.ENTERING_OFFBOARD) or (phase == Phase.TAKING_OFF and takeoff_accepted)
+    ):
+        # on the way up: a mode none of the companion's steps leads to is a pilot's or the autopilot's failsafe
+        return Step(Phase.OVERRIDDEN, f"vehicle taken over on the way up ({v.mode_name or v.mode}): hands off")
     height = v.position[2] if v.position is not None else 0.0
     if phase == Phase.CONNECTING:
         return Step(Phase.WAIT_HEALTHY, "autopilot heard") if v.heard else Step(phase)
