@@ -101,14 +101,12 @@ def test_a_pilot_taking_the_vehicle_ends_the_commands_at_once():
     assert c.tick(TickInputs(0.2, 0.2, vehicle(0.2))).command is None  # offboard again: still hands off
 
 
-@pytest.mark.parametrize("phase", [Phase.TAKING_OFF, Phase.PRIMING, Phase.ENTERING_OFFBOARD])
-def test_an_autopilot_failsafe_on_the_way_up_is_not_fought(phase):
-    """PX4 lands the vehicle (its own failsafe) during the takeoff, priming or the switch to offboard: the companion
-    lets go at once instead of timing the takeoff out or asking for offboard again."""
-    c = core(phase=phase)
-    if phase == Phase.TAKING_OFF:  # the takeoff under way: asked for and accepted
-        asked = c.tick(TickInputs(0.0, 0.0, vehicle(0.0, z=0.5, mode=FlightMode.TAKEOFF))).requests
-        c.tick(TickInputs(0.1, 0.1, vehicle(0.1, z=1.0, mode=FlightMode.TAKEOFF), answers=(Answer(asked[0].id, True),)))
+def test_an_autopilot_failsafe_during_the_takeoff_is_not_fought():
+    """PX4 lands the vehicle (its own failsafe) during the takeoff it accepted: the companion lets go at once
+    instead of timing the takeoff out and reporting it failed."""
+    c = core(phase=Phase.TAKING_OFF)
+    asked = c.tick(TickInputs(0.0, 0.0, vehicle(0.0, z=0.5, mode=FlightMode.TAKEOFF))).requests
+    c.tick(TickInputs(0.1, 0.1, vehicle(0.1, z=1.0, mode=FlightMode.TAKEOFF), answers=(Answer(asked[0].id, True),)))
     tick = c.tick(TickInputs(0.5, 0.5, vehicle(0.5, z=3.0, mode=FlightMode.LAND)))
     assert c.phase == Phase.OVERRIDDEN and tick.command is None and tick.requests == ()
 

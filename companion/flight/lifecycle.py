@@ -158,11 +158,10 @@ def advance(
         return Step(Phase.LINK_LOST, "autopilot heartbeat lost: not commanding")
     if phase in OFFBOARD_EXPECTED and v.mode != FlightMode.OFFBOARD:
         return Step(Phase.OVERRIDDEN, f"vehicle left {FlightMode.OFFBOARD} for {v.mode_name or v.mode}: hands off")
-    if v.mode in OTHERS_MODES and (
-        phase in (Phase.PRIMING, Phase.ENTERING_OFFBOARD) or (phase == Phase.TAKING_OFF and takeoff_accepted)
-    ):
-        # on the way up: a mode none of the companion's steps leads to is a pilot's or the autopilot's failsafe
-        return Step(Phase.OVERRIDDEN, f"vehicle taken over on the way up ({v.mode_name or v.mode}): hands off")
+    if phase == Phase.TAKING_OFF and takeoff_accepted and v.mode in OTHERS_MODES:
+        # the autopilot flies the takeoff it accepted: a mode it does not lead to is a pilot's or its own failsafe
+        # (priming is not checked: a start in the air primes whatever mode the autopilot's failsafe left it in)
+        return Step(Phase.OVERRIDDEN, f"vehicle taken over during the takeoff ({v.mode_name or v.mode}): hands off")
     height = v.position[2] if v.position is not None else 0.0
     if phase == Phase.CONNECTING:
         return Step(Phase.WAIT_HEALTHY, "autopilot heard") if v.heard else Step(phase)
