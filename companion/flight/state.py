@@ -62,6 +62,8 @@ class VehicleState:
     battery_pct: float | None = None  # remaining charge; None: unknown
     home_up: float | None = None  # height of the autopilot's home in the shared frame, m
     obstacle: ObstacleScan | None = None
+    position_sigma: float | None = None  # horizontal 1-sigma of the autopilot's position estimate, m; None: unknown
+    vehicle_time: float | None = None  # the autopilot's own clock at the last position (its time since boot), s
 
     @property
     def has_position(self) -> bool:
