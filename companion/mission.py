@@ -13,6 +13,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field, field_validator, model_validator
 
+from companion.control.response import VelocityResponse
 from companion.settings import Strict
 
 # A coordinate past 1000 km is a typo (and squares of larger ones overflow where distances are compared).
@@ -69,8 +70,25 @@ class FormationSpec(Strict):
         return v
 
 
+class ResponseSpec(Strict):
+    """The autopilot's horizontal velocity loop on this airframe (`companion.control.response`): PX4's gains as its
+    parameters set them, the airframe's linear drag per unit mass, and the delay before a setpoint acts. The
+    defaults are PX4 v1.16's on SIH's quadrotor; a vehicle tuned otherwise sets its own, so the filter and
+    the predictive controllers brake as early as that vehicle needs."""
+
+    vel_p_acc: float = Field(default=1.8, gt=0.0, le=20.0, description="MPC_XY_VEL_P_ACC, 1/s")
+    vel_i_acc: float = Field(default=0.4, gt=0.0, le=60.0, description="MPC_XY_VEL_I_ACC, 1/s^2")
+    vel_d_acc: float = Field(default=0.2, ge=0.0, le=2.0, description="MPC_XY_VEL_D_ACC")
+    drag_per_mass: float = Field(default=1.0, ge=0.0, le=20.0, description="linear drag / mass, 1/s")
+    delay_s: float = Field(default=0.15, ge=0.0, le=2.0, description="setpoint to thrust, s")
+
+    def model(self) -> VelocityResponse:
+        return VelocityResponse(self.vel_p_acc, self.vel_i_acc, self.vel_d_acc, self.drag_per_mass, self.delay_s)
+
+
 class VehicleSpec(Strict):
     radius: float = Field(default=0.2, gt=0.0, le=5.0, description="body radius r, m")
     sensing_range: float = Field(default=3.0, gt=0.0, le=100.0, description="range sensor radius r_s, m")
     max_speed: float = Field(default=1.5, gt=0.0, le=20.0, description="v_max, m/s")
     max_accel: float = Field(default=2.0, gt=0.0, le=20.0, description="u_max, m/s^2")
+    response: ResponseSpec = ResponseSpec()

@@ -63,6 +63,31 @@ def test_a_drone_commanded_into_a_wall_stops_outside_it():
     assert track[-1, 0, 1] > 3.0  # and still slid along it, as commanded
 
 
+def test_margins_grow_with_the_reported_position_uncertainty_so_the_truth_keeps_the_wall():
+    """The autopilot's estimate is 0.3 m off towards a wall (2 sigma of a reported 0.15 m): told its sigma, the
+    filter keeps the true body out of the wall; not told (sigma unknown), the estimate keeps it and the truth
+    does not."""
+    wall = np.array([[5.0, -20.0], [6.0, -20.0], [6.0, 20.0], [5.0, 20.0]])
+    edges = polygon_edges([wall])
+    bias = np.array([-0.3, 0.0, 0.0])  # the estimate lags the truth towards the wall
+
+    def observer(sigma):
+        def observe(t, i, pos, vel):
+            seen = pos[i] + bias
+            d = ray_distances(seen, RAYS, edges, 3.0)
+            hit = np.isfinite(d)
+            pts = seen[:2] + d[hit, None] * np.column_stack([np.cos(RAYS[hit]), np.sin(RAYS[hit])])
+            return Observation(t, seen, vel[i].copy(), (), pts, position_sigma=sigma)
+
+        return observe
+
+    told = 5.0 - _loop([[0.0, 0.0, 5.0]], np.array([[1.0, 0.0, 0.0]]), 12.0, observer(0.15))[:, 0, 0] - ENV.radius
+    blind = 5.0 - _loop([[0.0, 0.0, 5.0]], np.array([[1.0, 0.0, 0.0]]), 12.0, observer(0.0))[:, 0, 0] - ENV.radius
+    assert told.min() > 0.0, f"the truth came {-told.min():.2f} m into the wall"
+    assert told[-1] < ENV.obstacle_margin + 0.1  # it still came up to the wall: the margin is sigma's, no more
+    assert blind.min() < -0.1  # without the sigma, the estimate's error is the truth's wall entry
+
+
 def test_a_drone_commanded_out_of_the_geofence_stays_inside():
     fence = np.array([[-5.0, -5.0], [5.0, -5.0], [5.0, 5.0], [-5.0, 5.0]])
     env = SafetyEnvelope(geofence=fence)

@@ -12,6 +12,7 @@ from typing import Literal, Protocol
 import numpy as np
 
 from companion.control.formation import formation_offsets
+from companion.control.response import PX4_DEFAULT, VelocityResponse
 from companion.mission import FormationSpec, MissionSpec, VehicleSpec
 
 Mode = Literal["formation", "tailgating"]
@@ -65,6 +66,7 @@ class Observation:
     velocity: np.ndarray  # (3,) ENU
     neighbours: tuple[NeighbourState, ...] = ()
     obstacle_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (M, 2) ENU
+    position_sigma: float = 0.0  # horizontal 1-sigma of `position` as the autopilot estimates it, m
 
 
 @dataclass(frozen=True)
@@ -93,6 +95,7 @@ class ControllerSetup:
     max_speed: float
     max_accel: float
     dt: float  # control period, s
+    response: VelocityResponse = PX4_DEFAULT  # how the autopilot's velocity loop follows a setpoint
 
 
 def checked_geometry(setup: ControllerSetup) -> tuple[np.ndarray, np.ndarray]:
@@ -126,6 +129,7 @@ def controller_setup(
         max_speed=vehicle.max_speed,
         max_accel=vehicle.max_accel,
         dt=dt,
+        response=vehicle.response.model(),
     )
 
 

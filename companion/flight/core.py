@@ -178,7 +178,7 @@ class FlightCore:
             return Tick(None, self.heading, tuple(requests), verdicts, tuple(events), None, None, False)
         position = v.position
         points = self._points(inp.now, v, position)
-        obs = Observation(inp.t, position, v.velocity, inp.neighbours, points)
+        obs = Observation(inp.t, position, v.velocity, inp.neighbours, points, v.position_sigma or 0.0)
         decision, decide_s = self._decide(obs, events)
         action: Action | None = None
         if self.phase == Phase.MISSION:

@@ -15,6 +15,7 @@ import numpy as np
 from pydantic import Field, field_validator, model_validator
 
 from companion.control.formation import formation_depth
+from companion.control.response import PX4_DEFAULT, VelocityResponse
 from companion.control.types import ControllerSetup
 from companion.flight.failsafes import SafetyLimits
 from companion.flight.state import FlightMode
@@ -47,7 +48,12 @@ class SafetySection(Strict):
     filter: bool = Field(default=True, description="false only for flight tests of a controller alone")
     obstacle_margin_m: float = Field(default=0.05, ge=0.0, le=10.0, description="kept beyond the radius from walls")
     brake_accel_mps2: float = Field(default=2.0, gt=0.0, le=20.0, description="the braking the filter counts on")
-    response_s: float = Field(default=0.3, gt=0.0, le=5.0, description="the vehicle's velocity time constant")
+    position_sigma_k: float = Field(
+        default=2.0,
+        ge=0.0,
+        le=10.0,
+        description="margins grow by this many sigmas of the autopilot's position estimate",
+    )
     dead_time_s: float = Field(default=0.15, ge=0.0, le=5.0, description="a tick and the link")
     max_vertical_speed_mps: float = Field(default=1.5, gt=0.0, le=10.0)
     silent_growth_mps: float = Field(default=0.5, ge=0.0, le=20.0, description="a silent drone's disc grows so")
@@ -105,7 +111,7 @@ def safety_limits(s: SafetySection) -> SafetyLimits:
     )
 
 
-def safety_envelope(s: SafetySection, radius: float) -> SafetyEnvelope:
+def safety_envelope(s: SafetySection, radius: float, response: VelocityResponse = PX4_DEFAULT) -> SafetyEnvelope:
     return SafetyEnvelope(
         radius=radius,
         min_separation=s.min_separation_m,
@@ -113,8 +119,9 @@ def safety_envelope(s: SafetySection, radius: float) -> SafetyEnvelope:
         max_speed=s.max_speed_mps,
         max_vertical_speed=s.max_vertical_speed_mps,
         brake_accel=s.brake_accel_mps2,
-        latency=s.response_s,
+        response=response,
         dead_time=s.dead_time_s,
+        sigma_k=s.position_sigma_k,
         geofence=np.array(s.geofence, dtype=float) if s.geofence else None,
         altitude_band=(s.min_altitude_m, s.max_altitude_m),
         silent_growth=s.silent_growth_mps,
@@ -138,7 +145,7 @@ def flight_settings(
         goal_line=goal_line,
         flight=flight,
         limits=safety_limits(safety),
-        envelope=safety_envelope(safety, setup.radius) if safety.filter else None,
+        envelope=safety_envelope(safety, setup.radius, setup.response) if safety.filter else None,
         max_speed=safety.max_speed_mps,
         max_vertical_speed=safety.max_vertical_speed_mps,
         heartbeat_timeout_s=heartbeat_timeout_s,

@@ -4,8 +4,15 @@ The controller's velocity command is replaced by the nearest horizontal velocity
 squares) that keeps every barrier: no pair of drones closes below the minimum separation,
 no range point comes within r + margin, the geofence keeps the body inside, and the speed
 limit holds. Each barrier with margin h > 0 allows an approach speed c(h) from which the
-drone still stops in time after the command latency tau, at the braking deceleration a:
+drone still stops in time after the vehicle's response time tau, at the braking deceleration a:
 c tau + c^2 / (2 a) = h. A barrier already crossed (h < 0) asks for moving back out at -h / tau.
+tau is the autopilot's (`companion.control.response`: PX4's velocity loop on its airframe, about
+0.58 s with PX4's defaults, where a first-order guess said 0.3 s).
+
+- The margins grow with the position uncertainty the autopilot reports (`Observation.position_sigma`):
+  sigma_k sigma more from walls and the geofence, sigma_k sigma sqrt(2) more between two drones (the
+  neighbour's estimate is taken to be as good as this one's), so a wall kept by the estimate is kept by
+  the truth too.
 
 - Neighbours share a pair's barrier (reciprocal, as ORCA): each makes half of the change in
   their relative velocity the barrier asks for; when the pair already closes faster than
@@ -36,6 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.control.response import PX4_DEFAULT, VelocityResponse
 from companion.control.types import NeighbourState, Observation
 from companion.geometry import closest_on_edges, inside_any, polygon_edges
 
@@ -44,6 +52,7 @@ FEASIBLE_TOL = 1e-9
 RELAX_STEPS = 30
 MAX_POINT_ROWS = 24  # the range points whose barriers bind most; the rest are behind them
 POINT_WINDOW_RAD = math.radians(15.0)
+VERTICAL_RESPONSE_S = 0.3  # PX4's vertical velocity loop is faster: 63 % of an up step in 0.28 s on SIH
 
 
 @dataclass(frozen=True)
@@ -56,14 +65,20 @@ class SafetyEnvelope:
     max_speed: float = 5.0  # horizontal, m/s
     max_vertical_speed: float = 1.5  # m/s
     brake_accel: float = 2.0  # m/s^2
-    latency: float = 0.3  # the vehicle's velocity response time constant (PX4-like: about 0.3 s), s
+    response: VelocityResponse = PX4_DEFAULT  # the autopilot's velocity loop: how late a command takes hold
     dead_time: float = 0.15  # a tick and the link before a command acts, s
+    sigma_k: float = 2.0  # margins grow by this many of the position estimate's reported sigmas
     geofence: np.ndarray | None = None  # (k, 2) ENU polygon the body stays inside
     altitude_band: tuple[float, float] | None = None  # (min, max) m
     silent_coast_s: float = 1.0
     silent_growth: float = 0.5  # m/s
     silent_max_growth: float = 1.5  # m: an autopilot that lost its companion holds position, it does not wander
     vertical_clear: float = 1.0  # m beyond min_separation: a neighbour so far above or below is no barrier
+
+    @property
+    def latency(self) -> float:
+        """The horizontal response time the barriers count on, s."""
+        return self.response.time_constant()
 
 
 @dataclass(frozen=True)
@@ -155,25 +170,28 @@ class SafetyFilter:
         def level(states: Sequence[NeighbourState]) -> list[NeighbourState]:
             return [s for s in states if abs(float(s.position[2]) - p[2]) <= env.min_separation + env.vertical_clear]
 
+        sigma = env.sigma_k * obs.position_sigma if obs.position_sigma > 0.0 else 0.0  # (NaN: the link drops it)
+        pair = env.min_separation + sigma * math.sqrt(2.0)
+        wall = env.radius + env.obstacle_margin + sigma
         cooperating = [s for s in obs.neighbours if s.cooperative]
         for s in level(cooperating):
-            n, h = _away(p[:2], np.asarray(s.position_at(obs.t), dtype=float)[None, :2], env.min_separation)
+            n, h = _away(p[:2], np.asarray(s.position_at(obs.t), dtype=float)[None, :2], pair)
             v_j = np.asarray(s.velocity, dtype=float)[:2]
             c = speed(n, h, v_j)
             add(n, np.maximum(0.5 * (n @ v_own + n @ v_j - c), n @ v_j - c), f"neighbour {s.drone_id}")
         for s in level([s for s in obs.neighbours if not s.cooperative]):
             q, v_q = silent_state(s, obs.t, 0.0, env.brake_accel)  # its autopilot brakes from its last state
-            n, h = _away(p[:2], q[None], env.min_separation)
+            n, h = _away(p[:2], q[None], pair)
             add(n, n @ v_q - speed(n, h, v_q), f"neighbour {s.drone_id}")
         for s in level(silent):
             q, v_q = silent_state(s, obs.t, env.silent_coast_s, env.brake_accel)
             grown = min(env.silent_growth * max(obs.t - s.t, 0.0), env.silent_max_growth)
-            n, h = _away(p[:2], q[None], env.min_separation + grown)
+            n, h = _away(p[:2], q[None], pair + grown)
             add(n, n @ v_q - speed(n, h, v_q), f"silent {s.drone_id}")
         pts = np.asarray(obs.obstacle_points, dtype=float).reshape(-1, 2)
         pts = nearest_in_bearing(p[:2], pts[np.all(np.isfinite(pts), axis=1)], POINT_WINDOW_RAD)
         if len(pts):
-            n, h = _away(p[:2], pts, env.radius + env.obstacle_margin)
+            n, h = _away(p[:2], pts, wall)
             lower = -speed(n, h, np.zeros(2))
             top = np.argsort(lower)[-MAX_POINT_ROWS:]
             add(n[top], lower[top], "obstacle")
@@ -181,10 +199,9 @@ class SafetyFilter:
             polygon, edges = self._fence
             q = closest_on_edges(p[None, :2], edges)[0]
             inside = bool(inside_any(p[None, :2], [polygon])[0])
-            keep = env.radius + env.obstacle_margin
-            n, h = _away(p[:2], q, keep)
+            n, h = _away(p[:2], q, wall)
             if not inside:  # beyond the fence: the way back is towards it
-                n, h = -n, -(h + 2.0 * keep)
+                n, h = -n, -(h + 2.0 * wall)
             add(n, -speed(n, h, np.zeros(2)), "geofence")
         A.append(self._speed_a)
         b.append(self._speed_b)
@@ -197,8 +214,8 @@ class SafetyFilter:
         out = vz
         if env.altitude_band is not None:
             z_min, z_max = env.altitude_band
-            out = min(out, float(approach_speed(z_max - z, env.brake_accel, env.latency)))
-            out = max(out, -float(approach_speed(z - z_min, env.brake_accel, env.latency)))
+            out = min(out, float(approach_speed(z_max - z, env.brake_accel, VERTICAL_RESPONSE_S)))
+            out = max(out, -float(approach_speed(z - z_min, env.brake_accel, VERTICAL_RESPONSE_S)))
         out = min(max(out, -env.max_vertical_speed), env.max_vertical_speed)
         return out, ("vertical" if abs(out - vz) > 1e-9 else None)
 
