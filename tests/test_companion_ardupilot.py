@@ -60,7 +60,7 @@ def test_companion_flies_ardupilot_guided_to_the_goal_and_loiters(tmp_path: Path
             stop_sim(sim)
     recs = read_flight_log(log)
     phases = [r["phase"] for r in recs if r["kind"] == "phase"]
-    assert phases == ["wait_healthy", "arming", "taking_off", "priming", "entering_offboard", "mission", "at_goal",
+    assert phases == ["wait_healthy", "arming", "taking_off", "priming", "entering_offboard", "assembling", "mission", "at_goal",
                       "done"], phases  # fmt: skip
     refusals = [r for r in recs if r["kind"] == "command" and r["what"] == "arm"]
     assert refusals and all("FAILED" in r["result"] or "DENIED" in r["result"] for r in refusals), "PreArm refuses"

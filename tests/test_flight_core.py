@@ -8,7 +8,7 @@ import pytest
 import tomli_w
 
 from companion.control.registry import make_controller
-from companion.control.types import Decision, Observation, controller_setup
+from companion.control.types import Decision, NeighbourState, Observation, controller_setup
 from companion.daemon.config import load_config
 from companion.daemon.runner import settings_of
 from companion.flight.core import Answer, FlightCore, TickInputs
@@ -74,8 +74,46 @@ def test_autostart_arms_takes_off_primes_then_asks_for_offboard_and_flies():
     ask = c.tick(TickInputs(1.8, 1.8, vehicle(1.8, mode=FlightMode.HOLD))).requests
     assert [(r.want.kind, r.want.mode) for r in ask] == [("set_mode", FlightMode.OFFBOARD)]
     c.tick(TickInputs(1.9, 1.9, vehicle(1.9)))
+    assert c.phase == Phase.ASSEMBLING  # a swarm of one is assembled at once
+    c.tick(TickInputs(2.0, 2.0, vehicle(2.0)))
     assert c.phase == Phase.MISSION
-    assert np.allclose(c.tick(TickInputs(2.0, 2.0, vehicle(2.0))).command, [1.0, 0.0, 0.0])
+    assert np.allclose(c.tick(TickInputs(2.1, 2.1, vehicle(2.1))).command, [1.0, 0.0, 0.0])
+
+
+def three(phase=Phase.ASSEMBLING, assemble_timeout_s=45.0):
+    setup = controller_setup(0, 3, MISSION, FormationSpec(shape="line", spacing=1.0), VehicleSpec(), 0.1)
+    flight = FlightSection(autostart=True, assemble_timeout_s=assemble_timeout_s)
+    return FlightCore(
+        flight_settings(setup, MISSION.goal_line, flight, SafetySection()), Fixed((1.0, 0, 0)), phase=phase
+    )
+
+
+def peer(i, t, assembled, x=0.0):
+    return NeighbourState(i, t, np.array([x, 3.0 * i, 5.0]), np.zeros(3), assembled=assembled)
+
+
+def test_the_mission_starts_only_once_every_drone_is_at_altitude_in_offboard():
+    """PX4's takeoffs take 9-16 s: a drone up first holds where offboard began until the last one is up."""
+    c = three()
+    held = c.tick(TickInputs(0.0, 0.0, vehicle(0.0), neighbours=(peer(1, 0.0, True),)))
+    assert c.phase == Phase.ASSEMBLING and np.allclose(held.command, 0.0)  # not the controller's 1 m/s
+    drifted = c.tick(TickInputs(5.0, 5.0, vehicle(5.0, x=0.4), neighbours=(peer(1, 5.0, True), peer(2, 5.0, False))))
+    assert c.phase == Phase.ASSEMBLING and drifted.command[0] < -0.3  # back to where it began
+    c.tick(TickInputs(9.0, 9.0, vehicle(9.0), neighbours=(peer(1, 9.0, True), peer(2, 9.0, True))))
+    assert c.phase == Phase.MISSION
+    assert (
+        c.tick(TickInputs(9.1, 9.1, vehicle(9.1), neighbours=(peer(1, 9.1, True), peer(2, 9.1, True)))).command[0] > 0.9
+    )
+
+
+def test_a_swarm_that_does_not_assemble_in_time_holds_and_says_which_drone_is_missing():
+    c = three(assemble_timeout_s=20.0)
+    c.tick(TickInputs(0.0, 0.0, vehicle(0.0), neighbours=(peer(1, 0.0, True),)))
+    tick = c.tick(TickInputs(20.5, 20.5, vehicle(20.5), neighbours=(peer(1, 20.5, True),)))
+    assert c.phase == Phase.FAILSAFE and tick.command is None
+    assert [(r.want.kind, r.want.mode) for r in tick.requests] == [("set_mode", FlightMode.HOLD)]
+    why = [e.fields["why"] for e in tick.events if e.kind == "phase"][0]
+    assert "drone(s) 2 not at altitude in offboard" in why
 
 
 def test_a_refused_command_is_logged_and_asked_again_only_after_the_retry_period():

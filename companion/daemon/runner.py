@@ -282,6 +282,8 @@ class Companion:
             health |= Health.CONTROLLER_FALLBACK
         if self.phase == Phase.MISSION:
             health |= Health.IN_MISSION
+        if self.phase == Phase.ASSEMBLING:
+            health |= Health.ASSEMBLED
         if self.phase in (Phase.AT_GOAL, Phase.DONE):
             health |= Health.GOAL_REACHED
         self._seq += 1

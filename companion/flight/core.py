@@ -38,6 +38,8 @@ from companion.geometry import ray_distances
 from companion.safety.filter import FilteredCommand, SafetyFilter
 
 RETRY_S = 1.0  # a phase's command is resent at most this often while the phase lasts
+HOLD_GAIN = 1.0  # 1/s: assembling, back to where offboard began (a zero velocity setpoint drifts on PX4)
+HOLD_SPEED = 0.5  # m/s, the most that correction asks for
 VIRTUAL_RAYS = np.linspace(0.0, 2.0 * np.pi, 72, endpoint=False)  # as the 72 sectors of OBSTACLE_DISTANCE
 
 
@@ -159,6 +161,7 @@ class FlightCore:
         self._next_try = -math.inf
         self._takeoff_accepted = False
         self._flew = False  # has flown the mission: once disarmed again, it stops publishing its state
+        self._anchor: np.ndarray | None = None  # where assembling holds
 
     def replan(self, settings: FlightSettings, controller: Controller) -> None:
         """A new mission or formation (same limits and filter), from the next tick on."""
@@ -173,8 +176,9 @@ class FlightCore:
         self._take_answers(inp, events)
         v = inp.vehicle
         verdicts = tuple(self._operator(c, inp.now, v, events, requests) for c in inp.operator)
+        unassembled = self._unassembled(inp.neighbours)
         if v.position is None:
-            self._advance(inp.now, v, False, events, requests)
+            self._advance(inp.now, v, False, unassembled, events, requests)
             return Tick(None, self.heading, tuple(requests), verdicts, tuple(events), None, None, False)
         position = v.position
         points = self._points(inp.now, v, position)
@@ -188,14 +192,19 @@ class FlightCore:
             self._enter(Phase.FAILSAFE, f"{action.why}: {action.kind}", inp.now, events)
             requests.append(self._request(REQUEST_WANT[action.kind]))
         else:
-            self._advance(
-                inp.now, v, self.phase == Phase.MISSION and self._goal_reached(position, obs), events, requests
-            )
+            at_goal = self.phase == Phase.MISSION and self._goal_reached(position, obs)
+            self._advance(inp.now, v, at_goal, unassembled, events, requests)
         kept: FilteredCommand | None = None
         command: np.ndarray | None = None
-        if self.phase == Phase.MISSION:
+        if self.phase == Phase.ASSEMBLING and self._anchor is None:
+            self._anchor = position.copy()
+        if self.phase in (Phase.MISSION, Phase.ASSEMBLING):
             s = self.settings
-            wanted = np.zeros(3) if action is not None else decision.velocity  # a braking failsafe stops
+            if self.phase == Phase.ASSEMBLING and self._anchor is not None:
+                back = HOLD_GAIN * (self._anchor - position)
+                wanted = back * min(1.0, HOLD_SPEED / max(float(np.linalg.norm(back)), 1e-9))
+            else:
+                wanted = np.zeros(3) if action is not None else decision.velocity  # a braking failsafe stops
             command = bounded(wanted, s.max_speed, s.max_vertical_speed)
             if self.safety is not None:  # whatever the controller or a failsafe asked, the filter has the last word
                 kept = self.safety.apply(obs, command, inp.silent)
@@ -236,6 +245,7 @@ class FlightCore:
         self._awaiting, self._next_try = None, -math.inf  # a new phase asks at once, an old answer is stale
         if phase == Phase.TAKING_OFF:
             self._takeoff_accepted = False
+        self._anchor = None
 
     def _request(self, want: Want) -> Request:
         self._ids += 1
@@ -252,8 +262,22 @@ class FlightCore:
             if not a.accepted:
                 events.append(Event("command", {"what": want.describe(), "result": a.said}))
 
-    def _advance(self, now: float, v: VehicleState, at_goal: bool, events: list[Event], out: list[Request]) -> None:
-        step = advance(self.phase, self.since, now, v, self.settings, at_goal, self._takeoff_accepted)
+    def _unassembled(self, neighbours: tuple[NeighbourState, ...]) -> tuple[int, ...]:
+        """The other drones of the swarm not heard at altitude in offboard (or in their mission)."""
+        ready = {n.drone_id for n in neighbours if n.assembled}
+        me = self.settings.setup.drone_id
+        return tuple(i for i in range(len(self.settings.setup.offsets)) if i != me and i not in ready)
+
+    def _advance(
+        self,
+        now: float,
+        v: VehicleState,
+        at_goal: bool,
+        unassembled: tuple[int, ...],
+        events: list[Event],
+        out: list[Request],
+    ) -> None:
+        step = advance(self.phase, self.since, now, v, self.settings, at_goal, self._takeoff_accepted, unassembled)
         if step.phase != self.phase:
             self._enter(step.phase, step.why, now, events)
             if step.once is not None:

@@ -1,7 +1,10 @@
 """The flight lifecycle as an explicit state machine, driven one control tick at a time.
 
 connect -> healthy -> wait for start -> arm -> take off -> prime setpoints -> offboard ->
-mission -> at goal (hold or land) -> done. Whatever goes wrong, the companion stops
+assemble -> mission -> at goal (hold or land) -> done. Assembling holds in offboard at the mission
+altitude until every drone of the swarm is there too (or already in its mission), so the swarm starts
+its mission together: PX4's takeoffs take 9-16 s, and drones that entered the mission as they came
+up started it seconds apart. A swarm that does not assemble within `assemble_timeout_s` holds. Whatever goes wrong, the companion stops
 commanding and never takes the vehicle back by itself:
 - the autopilot stops heartbeating -> link_lost; when it is back -> wait_start (only a
   fresh start flies again);
@@ -38,6 +41,7 @@ class Phase(StrEnum):
     TAKING_OFF = "taking_off"
     PRIMING = "priming"
     ENTERING_OFFBOARD = "entering_offboard"
+    ASSEMBLING = "assembling"  # in offboard at altitude, holding until the whole swarm is
     MISSION = "mission"
     AT_GOAL = "at_goal"
     DONE = "done"
@@ -51,9 +55,9 @@ class Phase(StrEnum):
 
 
 # phases in which this companion streams velocity setpoints
-STREAMING = frozenset({Phase.PRIMING, Phase.ENTERING_OFFBOARD, Phase.MISSION})
+STREAMING = frozenset({Phase.PRIMING, Phase.ENTERING_OFFBOARD, Phase.ASSEMBLING, Phase.MISSION})
 # phases in which the vehicle is expected to be in offboard, so another mode means an override
-OFFBOARD_EXPECTED = frozenset({Phase.MISSION})
+OFFBOARD_EXPECTED = frozenset({Phase.ASSEMBLING, Phase.MISSION})
 # modes the companion never asks for: the vehicle in one is a pilot's (manual, altitude, position) or its
 # autopilot's own failsafe or mission (land, rtl, mission)
 OTHERS_MODES = frozenset({FlightMode.MANUAL, FlightMode.ALTITUDE, FlightMode.POSITION, FlightMode.MISSION,
@@ -63,7 +67,9 @@ TERMINAL = frozenset({Phase.DONE, Phase.OVERRIDDEN, Phase.FAILSAFE, Phase.FAILED
 # phases in which the operator put the vehicle in an autopilot mode; on the ground again, they wait for a start
 OPERATOR_HANDS_OFF = frozenset({Phase.HOLDING, Phase.LANDING, Phase.RETURNING})
 # phases on the way into the mission: a start there is already under way
-STARTING = frozenset({Phase.ARMING, Phase.TAKING_OFF, Phase.PRIMING, Phase.ENTERING_OFFBOARD, Phase.MISSION})
+STARTING = frozenset(
+    {Phase.ARMING, Phase.TAKING_OFF, Phase.PRIMING, Phase.ENTERING_OFFBOARD, Phase.ASSEMBLING, Phase.MISSION}
+)
 _NO_LINK = frozenset({Phase.CONNECTING, Phase.WAIT_HEALTHY, Phase.LINK_LOST})
 _REQUEST_PHASE = {"hold": Phase.HOLDING, "land": Phase.LANDING, "rtl": Phase.RETURNING}
 
@@ -145,8 +151,10 @@ def advance(
     s: FlightSettings,
     at_goal: bool,
     takeoff_accepted: bool,
+    unassembled: tuple[int, ...] = (),
 ) -> Step:
-    """The phase after this tick: `since` is when `phase` began, `now` the tick's time (the same clock)."""
+    """The phase after this tick: `since` is when `phase` began, `now` the tick's time (the same clock);
+    `unassembled` the drones of the swarm not (yet) heard at altitude in offboard or in their mission."""
     link_ok = now - v.heartbeat_at <= s.heartbeat_timeout_s
     if phase == Phase.LINK_LOST:
         return (
@@ -189,8 +197,16 @@ def advance(
         return Step(Phase.ENTERING_OFFBOARD) if now - since >= PRIME_S else Step(phase)
     if phase == Phase.ENTERING_OFFBOARD:
         if v.mode == FlightMode.OFFBOARD:
-            return Step(Phase.MISSION)
+            return Step(Phase.ASSEMBLING)
         return Step(phase, want=Want("set_mode", FlightMode.OFFBOARD))
+    if phase == Phase.ASSEMBLING:
+        if not unassembled:
+            return Step(Phase.MISSION, "the whole swarm is at altitude in offboard")
+        if now - since > s.flight.assemble_timeout_s:
+            missing = ", ".join(str(i) for i in unassembled)
+            why = f"mission start timed out: drone(s) {missing} not at altitude in offboard after {now - since:.0f} s"
+            return Step(Phase.FAILSAFE, f"{why}; hold", once=Want("set_mode", FlightMode.HOLD))
+        return Step(phase)
     if phase == Phase.MISSION:
         return Step(Phase.AT_GOAL, f"goal line passed; {s.flight.at_goal}") if at_goal else Step(phase)
     if phase in OPERATOR_HANDS_OFF:

@@ -32,6 +32,9 @@ class FlightSection(Strict):
     autostart: bool = Field(default=False, description="arm and fly at once, without waiting for a start")
     at_goal: Literal["hold", "land"] = "hold"
     takeoff_timeout_s: float = Field(default=30.0, gt=0.0)
+    assemble_timeout_s: float = Field(
+        default=45.0, gt=0.0, le=600.0, description="the swarm must be at altitude in offboard within this, or hold"
+    )
 
 
 class SafetySection(Strict):

@@ -193,7 +193,18 @@ def fly_loop(
                 d, r = tick.decision, tick.record
                 flying = core.phase == Phase.MISSION  # as the bus's IN_MISSION health bit says it
                 now_states.append(
-                    NeighbourState(i, now, r.p, r.v, d.mode, d.kappa, d.trajectory, d.trajectory_dt, flying)
+                    NeighbourState(
+                        i,
+                        now,
+                        r.p,
+                        r.v,
+                        d.mode,
+                        d.kappa,
+                        d.trajectory,
+                        d.trajectory_dt,
+                        flying,
+                        flying or core.phase == Phase.ASSEMBLING,
+                    )
                 )
         published.append(now_states)
         if len(published) > neighbour_delay:
