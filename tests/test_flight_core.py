@@ -3,6 +3,9 @@ the daemon and the evaluation (the same recorded inputs give the same commands t
 
 from __future__ import annotations
 
+import re
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import tomli_w
@@ -15,6 +18,7 @@ from companion.flight.core import Answer, FlightCore, TickInputs
 from companion.flight.lifecycle import PRIME_S, Phase
 from companion.flight.settings import FlightSection, SafetySection, flight_settings
 from companion.flight.state import FlightMode, VehicleState
+from companion.geometry import polygon_edges
 from companion.mission import FormationSpec, MissionSpec, VehicleSpec
 from companion.scenario import load_scenario, resolve_scenario
 from sim_bridge.eval import harness
@@ -255,3 +259,28 @@ def test_the_daemon_and_the_evaluation_fly_the_same_tick(tmp_path, monkeypatch):
     )
     differs = [unfiltered.tick(inp).command for inp in busiest.inputs]
     assert any(not np.array_equal(a, b) for a, b in zip(busiest.commands, differs, strict=True) if a is not None)
+
+
+def corridor_core():
+    """A drone 1 m before a corridor 1 m wide (walls from x = 1 on, at y = +-0.5), flying towards it."""
+    walls = [np.array([[1.0, 0.5], [9.0, 0.5], [9.0, 3.0], [1.0, 3.0]]), np.array([[1.0, -0.5], [9.0, -0.5],
+             [9.0, -3.0], [1.0, -3.0]])]  # fmt: skip
+    settings = flight_settings(
+        SETUP, MISSION.goal_line, FlightSection(autostart=True), SafetySection(), virtual_edges=polygon_edges(walls)
+    )
+    return FlightCore(settings, Fixed((0.5, 0.0, 0.0)), phase=Phase.MISSION)
+
+
+def test_a_gap_too_narrow_for_the_position_uncertainty_ends_in_a_reported_hold_before_it():
+    """1 m is 0.5 m to spare for a 0.2 m drone with a 0.05 m margin: enough at a reported sigma of 0.05 m (0.2 m
+    more each side), not at 0.2 m (0.8 m more): that drone holds where it is, before the walls."""
+    fine = corridor_core()
+    tick = fine.tick(TickInputs(0.0, 0.0, replace(vehicle(0.0), position_sigma=0.05)))
+    assert fine.phase == Phase.MISSION and tick.command[0] > 0.0
+    c = corridor_core()
+    tick = c.tick(TickInputs(0.0, 0.0, replace(vehicle(0.0), position_sigma=0.2)))
+    assert c.phase == Phase.FAILSAFE and tick.command is None
+    assert [(r.want.kind, r.want.mode) for r in tick.requests] == [("set_mode", FlightMode.HOLD)]
+    why = [e.fields["why"] for e in tick.events if e.kind == "phase"][0]
+    wide = re.match(r"passage ahead too narrow: ([\d.]+) m wide, 1.30 m needed with the position uncertainty", why)
+    assert wide and 1.0 <= float(wide[1]) < 1.2, why  # (72 rays at 1 m see the entrance's corners to 0.15 m)

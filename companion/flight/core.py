@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from companion.control.types import Controller, ControllerSetup, Decision, NeighbourState, Observation
+from companion.control.width import estimate_width
 from companion.flight.failsafes import BRAKE, Action, Failsafes
 from companion.flight.lifecycle import REQUEST_WANT, STREAMING, Phase, Verdict, Want, advance, operator_verdict
 from companion.flight.settings import SCAN_MAX_AGE_S, FlightSettings
@@ -187,7 +188,7 @@ class FlightCore:
         action: Action | None = None
         if self.phase == Phase.MISSION:
             ok = decision.status == "ok" and decide_s <= self.settings.setup.dt
-            action = self.failsafes.check(inp.now, position, v.battery_pct, len(inp.neighbours), ok)
+            action = self.failsafes.check(inp.now, position, v.battery_pct, len(inp.neighbours), ok, self._gap(obs))
         if action is not None and action.kind != BRAKE:
             self._enter(Phase.FAILSAFE, f"{action.why}: {action.kind}", inp.now, events)
             requests.append(self._request(REQUEST_WANT[action.kind]))
@@ -324,6 +325,18 @@ class FlightCore:
             return decision, elapsed
         brake = Decision(np.zeros(3), obs.position[None, :].copy(), self.settings.setup.dt, "formation", 1.0, status)
         return brake, elapsed
+
+    def _gap(self, obs: Observation) -> tuple[float, float] | None:
+        """The passage width ahead (the controllers' estimate, `control.width`) and the width one drone needs
+        there: its body, and with the filter on its margin and sigma_k reported sigmas, on each side."""
+        s = self.settings.setup
+        ahead = estimate_width(obs.position, obs.obstacle_points, s.u_ref, s.sensing_range)
+        if ahead is None:
+            return None
+        env = self.settings.envelope
+        sigma = obs.position_sigma if obs.position_sigma > 0.0 else 0.0
+        keep = s.radius + (env.obstacle_margin + env.sigma_k * sigma if env is not None else 0.0)
+        return ahead.width, 2.0 * keep
 
     def _goal_reached(self, position: np.ndarray, obs: Observation) -> bool:
         """Past the line, and either every neighbour is too or this drone is well clear of it."""

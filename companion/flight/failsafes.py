@@ -7,7 +7,10 @@ companion's, checked while it flies the mission, in order of severity:
 - geofence or altitude band left -> hold, hands off;
 - the controller failing or overrunning its tick -> brake at once (the command is replaced by
   a stop), hold if it lasts longer than the configured time;
-- every neighbour lost (after having had some) -> hold, or continue alone (per config).
+- every neighbour lost (after having had some) -> hold, or continue alone (per config);
+- the passage ahead narrower than one drone needs with its position uncertainty (its body, the
+  filter's margin and sigma_k reported sigmas on each side) -> hold before it: a gap the estimate says
+  fits may not fit the truth, and a drone that squeezed in would trust walls it cannot place.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ class Action:
 
 
 BRAKE = "brake"
+NARROW_GAP = "passage ahead too narrow:"  # the start of a narrow-gap hold's reason (the SIL's metrics look for it)
 
 
 class Failsafes:
@@ -55,7 +59,9 @@ class Failsafes:
         battery_pct: float | None,
         neighbours: int,
         controller_ok: bool,
+        gap: tuple[float, float] | None = None,
     ) -> Action | None:
+        """`gap`: the passage width ahead and the width this drone needs to pass it, m (None: no passage)."""
         lim = self.limits
         if battery_pct is not None and battery_pct < lim.battery_min_pct:
             return Action(lim.on_low_battery, f"battery {battery_pct:.0f} % below {lim.battery_min_pct:g} %")
@@ -71,6 +77,10 @@ class Failsafes:
             if now - self._failing_since > lim.controller_fail_hold_s:
                 return Action("hold", f"controller failing for {now - self._failing_since:.1f} s")
             return Action(BRAKE, "controller failed or overran: braking")
+        if gap is not None and gap[0] < gap[1]:
+            return Action(
+                "hold", f"{NARROW_GAP} {gap[0]:.2f} m wide, {gap[1]:.2f} m needed with the position uncertainty"
+            )
         self._had_neighbours |= neighbours > 0
         if self.swarm_size > 1 and self._had_neighbours and neighbours == 0 and lim.on_neighbours_lost == "hold":
             return Action("hold", "every neighbour lost")

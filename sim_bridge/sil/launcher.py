@@ -29,6 +29,7 @@ import tomli_w
 from companion.control.registry import make_controller
 from companion.control.types import controller_setup
 from companion.errors import UserError
+from companion.flight.failsafes import NARROW_GAP
 from companion.flight_records import read_flight_log
 from companion.operator.client import SwarmControl
 from companion.scenario import Scenario
@@ -279,6 +280,7 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
     ticks = [_ticks(opt.out / "logs", i) for i in range(n)]  # each flight log parsed once, for both summaries
     metrics["realtime"] = realtime_summary(opt.out / "logs", ticks)
     metrics["safety_filter"] = safety_summary(ticks)
+    metrics.update(safe_hold_summary(opt.out / "logs", n))
     if opt.faults:
         metrics["faults"] = fault_outcome(opt.faults, injector, track, sc, traces, opt.out / "logs")
     try:  # the plots must never cost the metrics
@@ -310,6 +312,18 @@ def mission_window(ticks: list[list[dict]], every: bool = True) -> tuple[float, 
 
 def _ticks(logs: Path, i: int) -> list[dict]:
     return [r for r in read_flight_log(logs / f"drone-{i}-flight.jsonl") if r.get("kind") == "tick"]
+
+
+def safe_hold_summary(logs: Path, n: int) -> dict:
+    """Did a drone hold before a passage too narrow for its position uncertainty, and why: a safe end of the
+    flight where the gap does not allow it, told apart from a failure."""
+    why = [
+        f"drone {i}: {r['why']}"
+        for i in range(n)
+        for r in read_flight_log(logs / f"drone-{i}-flight.jsonl")
+        if r.get("kind") == "phase" and str(r.get("why", "")).startswith(NARROW_GAP)
+    ]
+    return {"safe_hold": bool(why), "safe_hold_why": why}
 
 
 def safety_summary(ticks: list[list[dict]]) -> dict:
