@@ -15,9 +15,15 @@ than 0.1 and the rms by 0.003, and the best delay is 0.15 s. The slow pole (abou
 vehicle creeps on until the integrator has unwound, i / ki = drag w / ki in all (2.5 m per
 m/s), half of it in the first 5 s, as PX4 SIH does.
 
-The prediction of PRC, the safety filter's stopping distances and the evaluation's lagged
-plant all use this one model, so a controller tested in the evaluation brakes as early as
-PX4 needs.
+That slow pole is what a controller cannot live with: a drone that pushed towards a wall and is
+told to back off creeps on into it while the integrator unwinds (seen in the evaluation on
+passage 2: commanded -0.2 m/s, still at +0.05 m/s a second later). The companion knows the
+integrator exactly up to its value at the start: PX4 integrates ki (c - v) of the very setpoints
+the companion sent and the velocity it reports. `ResponseShaper` keeps that sum and adds
+(drag v - i) / kp to every setpoint, which cancels the drag and the integrator in the equation
+above: what remains is (1 + kd) dv/dt = kp (c - v), a first-order lag of (1 + kd) / kp = 0.67 s
+after the delay. The safety filter's barriers and PRC's setpoint count on that lag
+(`latency`); the evaluation's lagged plant is the unshaped model, so the shaping is tested too.
 """
 
 from __future__ import annotations
@@ -59,9 +65,15 @@ class VelocityResponse:
         """The integrator state of a vehicle that has held velocity v for long: it carries the drag."""
         return self.drag * np.asarray(v, dtype=float)
 
-    def time_constant(self) -> float:
-        """The fast pole's time constant plus the delay: when a step is about two thirds done, s."""
-        return self.delay + (1.0 + self.kd) / (self.kp + self.drag)
+    @property
+    def lag(self) -> float:
+        """The first-order time constant left once drag and integrator are cancelled (`ResponseShaper`), s."""
+        return (1.0 + self.kd) / self.kp
+
+    @property
+    def latency(self) -> float:
+        """The delay plus that lag: when a shaped setpoint step is about two thirds done, s."""
+        return self.delay + self.lag
 
     def creep(self, v: np.ndarray | float) -> np.ndarray:
         """How far a vehicle cruising at v still goes when told to stop: the delay, then the integrator unwinding."""
@@ -70,3 +82,34 @@ class VelocityResponse:
 
 
 PX4_DEFAULT = VelocityResponse()
+
+
+class ResponseShaper:
+    """Turns a horizontal velocity setpoint for the first-order lag into the setpoint PX4's loop needs for it.
+
+    `integral` is the companion's copy of PX4's velocity integrator since offboard began (zero then: PX4
+    hovered, its integrator holding no horizontal force but a steady wind's, which it keeps carrying).
+    Call `shape` once per sent setpoint and `sent` with what was finally sent."""
+
+    def __init__(self, response: VelocityResponse) -> None:
+        self.response = response
+        self.integral = np.zeros(2)
+        self._last: tuple[np.ndarray, float] | None = None  # the setpoint sent and when
+
+    def reset(self) -> None:
+        self.integral = np.zeros(2)
+        self._last = None
+
+    def shape(self, command: np.ndarray, velocity: np.ndarray, now: float) -> np.ndarray:
+        """(3,) setpoint: `command` (3,) with (drag v - i) / kp added horizontally; the integral first takes in
+        the previous setpoint's effect up to `now`."""
+        r, v = self.response, np.asarray(velocity, dtype=float)[:2]
+        if self._last is not None:
+            c, at = self._last
+            self.integral = self.integral + r.ki * (c - v) * min(max(now - at, 0.0), 1.0)
+        out = np.asarray(command, dtype=float).copy()
+        out[:2] += (r.drag * v - self.integral) / r.kp
+        return out
+
+    def sent(self, setpoint: np.ndarray, now: float) -> None:
+        self._last = (np.asarray(setpoint, dtype=float)[:2].copy(), now)

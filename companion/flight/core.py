@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from companion.control.types import Controller, ControllerSetup, Decision, NeighbourState, Observation
+from companion.control.response import ResponseShaper
 from companion.control.width import estimate_width
 from companion.flight.failsafes import BRAKE, Action, Failsafes
 from companion.flight.lifecycle import REQUEST_WANT, STREAMING, Phase, Verdict, Want, advance, operator_verdict
@@ -163,6 +164,7 @@ class FlightCore:
         self._takeoff_accepted = False
         self._flew = False  # has flown the mission: once disarmed again, it stops publishing its state
         self._anchor: np.ndarray | None = None  # where assembling holds
+        self._shaper = ResponseShaper(settings.setup.response)  # PX4's velocity integrator, tracked
 
     def replan(self, settings: FlightSettings, controller: Controller) -> None:
         """A new mission or formation (same limits and filter), from the next tick on."""
@@ -211,6 +213,9 @@ class FlightCore:
                 kept = self.safety.apply(obs, command, inp.silent)
                 command = kept.velocity
                 self.interventions += kept.intervened
+            # the setpoint PX4's loop needs to follow that one as a first-order lag (the filter counts on it)
+            command = bounded(self._shaper.shape(command, v.velocity, inp.now), s.max_speed, s.max_vertical_speed)
+            self._shaper.sent(command, inp.now)
         elif self.phase in STREAMING:  # priming: hover in place until offboard is engaged
             command = np.zeros(3)
         self._flew |= self.phase == Phase.MISSION
@@ -247,6 +252,8 @@ class FlightCore:
         if phase == Phase.TAKING_OFF:
             self._takeoff_accepted = False
         self._anchor = None
+        if phase == Phase.ASSEMBLING:  # offboard has just begun: the integrator's sum starts here
+            self._shaper.reset()
 
     def _request(self, want: Want) -> Request:
         self._ids += 1

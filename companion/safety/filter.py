@@ -6,8 +6,9 @@ no range point comes within r + margin, the geofence keeps the body inside, and 
 limit holds. Each barrier with margin h > 0 allows an approach speed c(h) from which the
 drone still stops in time after the vehicle's response time tau, at the braking deceleration a:
 c tau + c^2 / (2 a) = h. A barrier already crossed (h < 0) asks for moving back out at -h / tau.
-tau is the autopilot's (`companion.control.response`: PX4's velocity loop on its airframe, about
-0.58 s with PX4's defaults, where a first-order guess said 0.3 s).
+tau is the autopilot's (`companion.control.response`: PX4's velocity loop, its drag and integrator
+cancelled by the core's `ResponseShaper`, leaves a lag of 0.67 s after a 0.15 s delay with PX4's
+defaults, where a first-order guess said 0.3 s).
 
 - The margins grow with the position uncertainty the autopilot reports (`Observation.position_sigma`):
   sigma_k sigma more from walls and the geofence, sigma_k sigma sqrt(2) more between two drones (the
@@ -78,7 +79,7 @@ class SafetyEnvelope:
     @property
     def latency(self) -> float:
         """The horizontal response time the barriers count on, s."""
-        return self.response.time_constant()
+        return self.response.latency
 
 
 @dataclass(frozen=True)
