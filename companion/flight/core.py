@@ -1,6 +1,7 @@
 """The flight core: one control tick, pure, the same for the daemon and every evaluation loop.
 
-observe -> decide -> failsafes -> lifecycle -> safety filter -> bounded command. The caller
+observe -> decide -> failsafes -> lifecycle -> safety filter -> response shaping -> bounded command
+(the shaping cancels PX4's drag and velocity integrator, `companion.control.response`). The caller
 (the daemon with its link, bus and log; an evaluation with its plant) gathers one tick's inputs
 and carries out the outputs; the core reads no socket and no clock but the stopwatch it is given
 to time the controller (an overrun is a failure the vehicle must survive):
