@@ -124,7 +124,15 @@ def test_a_signed_companion_flies_while_forged_packets_do_nothing(tmp_path: Path
             f.close()
     records = read_flight_log(log)
     phases = [r["phase"] for r in records if r["kind"] == "phase"]
-    assert phases[:7] == ["wait_healthy", "arming", "taking_off", "priming", "entering_offboard", "assembling", "mission"], phases
+    assert phases[:7] == [
+        "wait_healthy",
+        "arming",
+        "taking_off",
+        "priming",
+        "entering_offboard",
+        "assembling",
+        "mission",
+    ], phases
     assert records[-1]["kind"] == "shutdown"
     assert records[-1]["link"] == {"malformed": 0, "unsigned": spoofer.sent, "bad_signature": 0}, records[-1]
     sim_log = (tmp_path / "sim-stderr.log").read_text()

@@ -88,7 +88,17 @@ def test_mavsdk_companion_flies_to_the_goal_line_and_holds(tmp_path: Path) -> No
         stop_sim(sim)
     recs = read_flight_log(log)
     seen = phases(recs)
-    for p in ("wait_healthy", "arming", "taking_off", "priming", "entering_offboard", "assembling", "mission", "at_goal", "done"):
+    for p in (
+        "wait_healthy",
+        "arming",
+        "taking_off",
+        "priming",
+        "entering_offboard",
+        "assembling",
+        "mission",
+        "at_goal",
+        "done",
+    ):
         assert p in seen, f"phase {p} missing: {seen}"
     assert "overridden" not in seen and "link_lost" not in seen, seen
     goal = load_scenario(SCENARIO).mission.goal_line

@@ -84,7 +84,8 @@ def test_killed_companion_and_cut_link_rejoin_and_gps_loss_lands(tmp_path: Path)
     assert "drone 0 link_lost: autopilot heartbeat lost: not commanding" in link["failsafes"], why
     assert "offboard setpoints lost -> posctl" in link["autopilot_events"]["0"], why
     assert in_order(
-        ["link_lost", "wait_start", "priming", "entering_offboard", "assembling", "mission"], phases_after(logs, 0, start)
+        ["link_lost", "wait_start", "priming", "entering_offboard", "assembling", "mission"],
+        phases_after(logs, 0, start),
     )
     assert link["recovery_s"] is not None, why
     # GPS lost: PX4's failsafe lands the vehicle (a soft touchdown), the companion is hands off

@@ -30,8 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from companion.control.types import Controller, ControllerSetup, Decision, NeighbourState, Observation
 from companion.control.response import ResponseShaper
+from companion.control.types import Controller, ControllerSetup, Decision, NeighbourState, Observation
 from companion.control.width import estimate_width
 from companion.flight.failsafes import BRAKE, Action, Failsafes
 from companion.flight.lifecycle import REQUEST_WANT, STREAMING, Phase, Verdict, Want, advance, operator_verdict
