@@ -6,6 +6,18 @@ commands — runs one `FlightCore.tick`, and carries out what it says: stream th
 run the autopilot commands on a worker thread (so a slow autopilot never stalls the tick),
 acknowledge the operator, publish this drone's state, write the flight log. A new goal or
 formation from the operator is checked as a config file would be and handed to the core.
+
+What paces the ticks (`[flight] clock`, `Pacer`): the controllers plan with a fixed dt (one
+tick, 1 / controller.rate_hz), which is right only if the vehicle moves dt between ticks. On
+real hardware the autopilot runs in real time, so the default is the wall clock: it needs
+nothing from the link, and a lossy or late telemetry link cannot jitter the control rate.
+A SITL in lockstep runs its vehicle below real time on a busy computer (PX4 SIH: 0.81-0.93
+with 3 instances and 3 companions on 2 cores), so the SIL sets `clock = "vehicle"`: a tick
+is due when the autopilot's clock (its position stamps) has advanced by dt, and the flight
+is slower, not different. Only the pacing follows the vehicle: the core's `now` stays the
+daemon's monotonic clock, so every timeout (heartbeat, neighbours, takeoff) and failsafe
+keeps wall-clock meaning; and a vehicle clock that stops (autopilot hung, link lost)
+or never comes (MAVSDK) falls back to wall-clock ticks, so those failsafes still fire.
 """
 
 from __future__ import annotations
@@ -36,6 +48,54 @@ from companion.link.factory import dialect_named, open_link
 from companion.link.protocol import AutopilotLink, CommandResult
 from companion.mission import FormationSpec, MissionSpec
 from companion.settings import KeyProblem, validation_message
+
+VEHICLE_STALL_S = 0.5  # the vehicle's clock not advancing for this long (wall): tick on the wall clock
+POLL_S = 0.005  # how often a vehicle-paced daemon looks at the vehicle's clock between ticks
+
+
+class Pacer:
+    """When the next tick is due, on the wall clock or (`follow_vehicle`) on the autopilot's clock."""
+
+    def __init__(self, period: float, follow_vehicle: bool, now: float) -> None:
+        self.period, self.follow = period, follow_vehicle
+        self._wall = now  # the next tick by the wall clock
+        self._vehicle: float | None = None  # ... by the vehicle's clock
+        self._seen: tuple[float, float] | None = None  # (vehicle time, wall time when it was first seen)
+        self._last = now  # when the last tick started (wall)
+
+    def _vehicle_live(self, now: float, vehicle_time: float | None) -> bool:
+        if not self.follow or vehicle_time is None:
+            return False
+        if self._seen is None or vehicle_time != self._seen[0]:
+            self._seen = (vehicle_time, now)
+        return now - self._seen[1] < VEHICLE_STALL_S
+
+    def wait_s(self, now: float, vehicle_time: float | None) -> float:
+        """0.0: tick now; otherwise how long to sleep before asking again."""
+        if self._vehicle_live(now, vehicle_time):
+            assert vehicle_time is not None
+            due = self._vehicle is None or vehicle_time >= self._vehicle
+            return 0.0 if due else POLL_S
+        return max(0.0, self._wall - now, self._last + self.period - now if self.follow else 0.0)
+
+    def ticked(self, started: float, now: float, vehicle_time: float | None) -> bool:
+        """A tick that began at `started` is over: schedule the next; True if it is overdue already (a miss)."""
+        self._last = started
+        self._wall += self.period
+        late = self._wall < now
+        if late:
+            self._wall = now
+        if not self._vehicle_live(now, vehicle_time):
+            self._vehicle = None
+            return late
+        assert vehicle_time is not None
+        # from the schedule while it is kept (no drift); anew after a start, a stall or a clock reset (reboot)
+        keep = self._vehicle is not None and self._vehicle - self.period <= vehicle_time < self._vehicle + self.period
+        self._vehicle = (self._vehicle if keep and self._vehicle is not None else vehicle_time) + self.period
+        if vehicle_time >= self._vehicle:
+            self._vehicle = vehicle_time
+            return True
+        return False
 
 
 def setup_of(cfg: CompanionConfig) -> ControllerSetup:
@@ -151,6 +211,7 @@ class Companion:
                 **tick.record.fields(),
                 read_ms=(t1 - t0) * 1e3,
                 send_ms=(t3 - t2) * 1e3,
+                vehicle_time=state.vehicle_time,
                 deadline_misses=self.deadline_misses,
             )
 
@@ -302,21 +363,19 @@ class Companion:
 
     # --- the loop --------------------------------------------------------------------------
     def run(self, duration_s: float | None = None) -> int:
-        period = 1.0 / self.cfg.controller.rate_hz
         start = time.monotonic()
-        next_at = start
+        pacer = Pacer(1.0 / self.cfg.controller.rate_hz, self.cfg.flight.clock == "vehicle", start)
         try:
             while not self._stop.is_set():
+                began = time.monotonic()
                 self.tick()
                 if duration_s is not None and time.monotonic() - start >= duration_s:
                     break
-                next_at += period
-                delay = next_at - time.monotonic()
-                if delay < 0.0:
+                if pacer.ticked(began, time.monotonic(), self.link.state().vehicle_time):
                     self.deadline_misses += 1
-                    next_at = time.monotonic()
-                else:
-                    self._stop.wait(delay)
+                while (delay := pacer.wait_s(time.monotonic(), self.link.state().vehicle_time)) > 0.0:
+                    if self._stop.wait(delay):
+                        break
         finally:
             self.shutdown()
         return 0

@@ -31,6 +31,10 @@ class FlightSection(Strict):
     autostart: bool = Field(default=False, description="arm and fly at once, without waiting for a start")
     at_goal: Literal["hold", "land"] = "hold"
     takeoff_timeout_s: float = Field(default=30.0, gt=0.0)
+    clock: Literal["wall", "vehicle"] = Field(
+        default="wall",
+        description="what paces the control ticks: the wall clock, or the autopilot's (a SITL below real time)",
+    )
 
 
 class SafetySection(Strict):

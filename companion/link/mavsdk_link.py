@@ -8,7 +8,8 @@ daemon: until then the snapshot has no heartbeat and commands answer "no COMMAND
 
 Which MAVSDK part does what, and why:
 - Telemetry plugin: position (lat/lon/AMSL, home = AMSL - relative as with
-  GLOBAL_POSITION_INT), NED velocity, yaw, landed state, battery.
+  GLOBAL_POSITION_INT; it has no timestamp, so `vehicle_time` stays None and a daemon on
+  `flight.clock = "vehicle"` ticks on the wall clock), NED velocity, yaw, landed state, battery.
 - Action plugin: arm, disarm, takeoff (MAVSDK takes the altitude above home and sets the
   autopilot's takeoff altitude itself, per autopilot, so the dialect's param7 is not
   needed), land. ActionResult is mapped back to a MAV_RESULT name; a timeout is "no

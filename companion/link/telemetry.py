@@ -6,7 +6,10 @@ frozen snapshot replaced on every update, so the snapshot is consistent without 
 Everything is converted as it arrives: position from GLOBAL_POSITION_INT (never
 LOCAL_POSITION_NED: every autopilot has its own local origin) with the swarm's geodetic
 origin, NED to ENU, the heartbeat's mode through the dialect, a body-frame obstacle scan
-with the heading known when it came.
+with the heading known when it came. The position's `time_boot_ms` is the vehicle's own
+clock (`vehicle_time`), which a daemon on `flight.clock = "vehicle"` ticks by; MAVSDK's
+position carries no timestamp, so over that backend it stays None (the daemon then
+ticks on the wall clock).
 
 A value no vehicle reports (NaN yaw, a latitude past a pole, a charge above 100 %) is
 dropped and counted in `rejected`, so the last good value stays and nothing non-finite
@@ -53,12 +56,18 @@ class Telemetry:
         mode, name = self.dialect.decode_mode(custom_mode)
         self._set(heartbeat_at=now, mode=mode, mode_name=name, armed=bool(base_mode & _SAFETY_ARMED))
 
-    def position(self, lat_deg: float, lon_deg: float, alt_amsl_m: float, home_amsl_m: float) -> bool:
-        """Whether the fix was taken (False: rejected)."""
+    def position(
+        self, lat_deg: float, lon_deg: float, alt_amsl_m: float, home_amsl_m: float, vehicle_time: float | None = None
+    ) -> bool:
+        """Whether the fix was taken (False: rejected); `vehicle_time`: the autopilot's clock at the fix, s."""
         if not (-90.0 <= lat_deg <= 90.0 and -180.0 <= lon_deg <= 180.0):
             self.rejected += 1
             return False
-        self._set(position=self.origin.to_enu(lat_deg, lon_deg, alt_amsl_m), home_up=home_amsl_m - self.origin.alt_m)
+        self._set(
+            position=self.origin.to_enu(lat_deg, lon_deg, alt_amsl_m),
+            home_up=home_amsl_m - self.origin.alt_m,
+            vehicle_time=vehicle_time,
+        )
         return True
 
     def velocity(self, velocity_ned: np.ndarray) -> None:
@@ -93,7 +102,8 @@ class Telemetry:
         if kind == "HEARTBEAT":
             self.heartbeat(msg.base_mode, msg.custom_mode, now)
         elif kind == "GLOBAL_POSITION_INT":
-            if self.position(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, (msg.alt - msg.relative_alt) * 1e-3):
+            home = (msg.alt - msg.relative_alt) * 1e-3
+            if self.position(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, home, msg.time_boot_ms * 1e-3):
                 self.velocity(np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 0.01)
         elif kind == "ATTITUDE":
             self.heading(msg.yaw)

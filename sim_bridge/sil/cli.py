@@ -1,9 +1,14 @@
 """`swarm-sil`: run a whole swarm in software-in-the-loop and score the flight.
 
     swarm-sil run [SCENARIO] [--drones N] [--controller NAME] [--out DIR] [--neighbour-range M] [--fault SPEC ...]
-                  [--signing-key FILE]
+                  [--signing-key FILE] [--sitl swarm-sim|px4] [--sitl-dir DIR] [--sitl-param NAME=VALUE ...]
+                  [--px4-defaults]
     swarm-sil faults [--kinds NAME,...] [--out DIR]
     swarm-sil eval [--scenarios NAME,...] [--controllers NAME,...] [--seeds 1-10] [--plant lagged] [--out DIR]
+
+`--sitl px4` flies real PX4 SITL (the SIH quadrotor, one instance per drone) from the PX4 build
+directory DIR (a checkout's build/px4_sitl_default, or the unpacked ../shared/px4-sih tarball;
+default $PX4_SITL_DIR) instead of the bundled swarm-sim (sim_bridge.sil.px4_sitl).
 
 SCENARIO is a scenario file or the name of a bundled one (configs/scenarios/);
 with no arguments the default scenario is flown by its 5 drones. Exit code 0 on a
@@ -29,7 +34,8 @@ from companion.control.registry import CONTROLLERS, FORMATION_CONTROLLERS
 from companion.errors import UserError, run_cli
 from companion.link import signing
 from companion.scenario import DEFAULT_SCENARIO, load_scenario, resolve_scenario
-from sim_bridge.sil.faults import EXAMPLES, KINDS, parse_faults
+from sim_bridge.sil.faults import EXAMPLES, KINDS, SIM_KINDS, parse_faults
+from sim_bridge.sil.px4_sitl import SIH_EKF2, Px4Setup, check_ports, find_build, parse_params
 
 DEFAULT_CONTROLLER = "prc"
 
@@ -66,6 +72,32 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         metavar="FILE",
         help="MAVLink 2 signing on every companion-vehicle link with this key (64 hex digits or 32 raw bytes)",
     )
+    run.add_argument(
+        "--sitl",
+        choices=("swarm-sim", "px4"),
+        default="swarm-sim",
+        help="what flies the vehicles: the bundled swarm-sim (default) or real PX4 SITL with SIH",
+    )
+    run.add_argument(
+        "--sitl-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="--sitl px4: PX4 build directory (bin/px4 + etc/: build/px4_sitl_default or the unpacked tarball;"
+        " default $PX4_SITL_DIR)",
+    )
+    run.add_argument(
+        "--sitl-param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="--sitl px4: set a PX4 parameter at boot (repeatable)",
+    )
+    run.add_argument(
+        "--px4-defaults",
+        action="store_true",
+        help="--sitl px4: PX4's stock parameters (no EKF2 IMU-noise settings for SIH)",
+    )
     fm = sub.add_parser("faults", help="the fault matrix: one default-scenario PRC flight per fault kind")
     fm.add_argument("--kinds", default=None, help=f"comma-separated, of {', '.join(KINDS)} (default: all)")
     fm.add_argument("--out", type=Path, default=None, help="output directory (default runs/faults-<time>)")
@@ -100,6 +132,8 @@ def _summary(m: dict, out: Path) -> str:
 
     rows = [
         ("scenario", f("scenario")), ("controller", f("controller")), ("drones", f("drones")),
+        ("autopilot", f("autopilot")),
+        *([("PX4 EKF2", f("px4_ekf2")), ("PX4 real-time factor", f("px4_real_time_factor"))] if "px4" in m else []),
         ("outcome", f("outcome")), ("success", f("success")), ("collisions", f("collisions")),
         ("min separation [m]", f("min_separation_m")), ("min obstacle clearance [m]", f("min_obstacle_clearance_m")),
         ("mean order", f("mean_order")), ("mean speed [m/s]", f("mean_speed_mps")),
@@ -161,6 +195,7 @@ def _main(argv: list[str] | None = None) -> int:
             signing.read_key(args.signing_key)
         except signing.SigningKeyError as exc:
             raise UserError(f"--signing-key: {exc}") from None
+    px4 = _px4_setup(args, faults)
     out = args.out or Path("runs") / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     from sim_bridge.sil.launcher import SilOptions, run_sil
 
@@ -168,6 +203,15 @@ def _main(argv: list[str] | None = None) -> int:
         f"swarm-sil: flying {scenario.name} with {scenario.swarm.drones} drones ({args.controller}); output in {out}",
         flush=True,
     )
+    if px4 is not None:
+        ekf2 = (
+            "PX4's stock parameters (--px4-defaults)"
+            if px4.stock
+            else "EKF2_GYR_NOISE 0.18, EKF2_ACC_NOISE 2.0 (SIH's IMU noise; --px4-defaults flies stock)"
+        )
+        extra = {k: v for k, v in px4.params.items() if k not in SIH_EKF2 or px4.stock}
+        print(f"swarm-sil: PX4 SITL (SIH) from {px4.root}; parameters: {ekf2}"
+              + (f"; --sitl-param {extra}" if extra else ""), flush=True)  # fmt: skip
     metrics = run_sil(
         SilOptions(
             scenario=scenario,
@@ -180,6 +224,7 @@ def _main(argv: list[str] | None = None) -> int:
             neighbour_range_m=args.neighbour_range,
             faults=faults,
             signing_key=args.signing_key,
+            px4=px4,
         ),
         report=_progress_printer(),
     )
@@ -189,6 +234,22 @@ def _main(argv: list[str] | None = None) -> int:
     if metrics["outcome"] == "interrupted":
         return 130
     return 0 if metrics["success"] else 1
+
+
+def _px4_setup(args: argparse.Namespace, faults: tuple) -> Px4Setup | None:
+    """--sitl px4 and its flags, checked (bad input: one line naming the flag)."""
+    if args.sitl != "px4":
+        for flag, given in (("--sitl-dir", args.sitl_dir), ("--sitl-param", args.sitl_param), ("--px4-defaults", args.px4_defaults)):  # fmt: skip
+            if given:
+                raise UserError(f"{flag}: only with --sitl px4 (swarm-sim takes its parameters from the scenario)")
+        return None
+    if args.signing_key is not None:
+        raise UserError("--signing-key: PX4 SITL is not set up to sign its link; fly --sitl px4 without it")
+    if sim := [f.kind for f in faults if f.kind in SIM_KINDS]:
+        raise UserError(f"--fault {sim[0]}: injected by swarm-sim, not available with --sitl px4")
+    check_ports(args.mavlink_base_port)
+    root = find_build(args.sitl_dir)
+    return Px4Setup(root, parse_params(args.sitl_param, root, args.px4_defaults), args.px4_defaults)
 
 
 def _check_ports(args: argparse.Namespace) -> None:

@@ -1,8 +1,9 @@
 """`swarm-sil run`: the simulator plus one companion process per drone, watched and scored.
 
 The launcher writes one companion config per drone (MAVLink on the PX4 SITL port of
-its vehicle, Zenoh peers on loopback with explicit endpoints), starts `swarm-sim`,
-waits for its ready line, starts the companions, and, as `swarm-ctl start` would, waits
+its vehicle, Zenoh peers on loopback with explicit endpoints), starts the vehicles —
+`swarm-sim`, or with `--sitl px4` one real PX4 SITL per drone and the recorder of its
+ground truth (sim_bridge.sil.px4_sitl) — waits until they are ready, starts the companions, and, as `swarm-ctl start` would, waits
 until every drone reports wait_start and starts them all at once. It then watches the
 ground-truth log until every drone is past the goal line, a collision happens, a process
 dies, or the timeout; then it stops everything it started and scores the flight.
@@ -46,6 +47,8 @@ from sim_bridge.sil.fault_outcome import fault_outcome
 from sim_bridge.sil.faults import COMPANION_KINDS, LEAVES_SWARM, SIM_KINDS, Fault
 from sim_bridge.sil.inject import FaultInjector, GroundStation
 from sim_bridge.sil.processes import ProcessGroup
+from sim_bridge.sil.px4_sitl import TRUTH_PORT_BASE, Px4Setup, real_time_factor, start_instances
+from sim_bridge.sil.px4_truth import READY as TRUTH_READY
 from sim_bridge.sim.simulator import local_port_offset
 
 SIM_READY_TIMEOUT_S = 30.0
@@ -96,6 +99,12 @@ class SilOptions:
     neighbour_range_m: float | None = None  # the companions' zenoh.neighbour_range_m (None: every drone heard)
     faults: tuple[Fault, ...] = ()  # --fault: injected during the flight (sim_bridge.sil.faults)
     signing_key: Path | None = None  # MAVLink 2 signing on every companion-vehicle link (--signing-key)
+    px4: Px4Setup | None = None  # --sitl px4: real PX4 SITL instead of swarm-sim
+
+    @property
+    def autopilot(self) -> str:
+        """What flew the vehicles, as metrics.json names it."""
+        return "swarm-sim" if self.px4 is None else "px4-sitl"
 
     def gcs_port(self) -> int:
         """The simulator's ground-station port for fault injection: right after the vehicles' own ports."""
@@ -151,10 +160,33 @@ def companion_config(opt: SilOptions, drone_id: int, *, autostart: bool = False)
         "formation": sc.planned_formation().model_dump(exclude_none=True),
         "vehicle": sc.vehicle.model_dump(),
         "controller": {"name": opt.controller, "rate_hz": 10.0},
-        "flight": {"autostart": autostart, "at_goal": "hold"},
+        # the control clock follows the vehicle's: a SITL below real time flies slower, not differently
+        "flight": {"autostart": autostart, "at_goal": "hold", "clock": "vehicle"},
+        **_obstacles_section(opt),
         "log": {"dir": str(opt.out / "logs")},
         **_faults_section(opt, drone_id),
     }
+
+
+def _obstacles_section(opt: SilOptions) -> dict:
+    """PX4's SIH has no range sensor: the scenario's walls reach the companions as virtual obstacles, as in the
+    field (swarm-sim's lidar answers OBSTACLE_DISTANCE instead)."""
+    if opt.px4 is None or not opt.scenario.obstacles:
+        return {}
+    return {"obstacles": {"autopilot": False, "virtual_file": str(obstacles_file(opt).resolve())}}
+
+
+def obstacles_file(opt: SilOptions) -> Path:
+    return opt.out / "configs" / "obstacles.toml"
+
+
+def _write_obstacles(opt: SilOptions) -> None:
+    doc = {
+        "frame": "enu",
+        "description": f"the walls of scenario {opt.scenario.name}",
+        "obstacles": [{"name": f"obstacle {k}", "polygon": o.polygon} for k, o in enumerate(opt.scenario.obstacles)],
+    }
+    obstacles_file(opt).write_text(tomli_w.dumps(doc))
 
 
 def _faults_section(opt: SilOptions, drone_id: int) -> dict:
@@ -213,6 +245,8 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
         _check_port_free(socket.SOCK_DGRAM, opt.mavlink_base_port + i, "--mavlink-base-port")
         _check_port_free(socket.SOCK_DGRAM, opt.mavlink_base_port + local_port_offset(n) + i, "--mavlink-base-port")
         _check_port_free(socket.SOCK_STREAM, opt.zenoh_base_port + i, "--zenoh-base-port")
+        if opt.px4 is not None:
+            _check_port_free(socket.SOCK_DGRAM, TRUTH_PORT_BASE + i, "--sitl px4 (SIH's ground truth)")
     (opt.out / "logs").mkdir(parents=True, exist_ok=True)
     (opt.out / "configs").mkdir(parents=True, exist_ok=True)
     truth_path = opt.out / "truth.csv"
@@ -221,6 +255,7 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
         old.unlink()
     scenario_copy = opt.out / "scenario.toml"
     scenario_copy.write_bytes(opt.scenario_path.read_bytes())
+    _write_obstacles(opt)
 
     # build one controller here first: the PRC's compiled solver is then in the cache when N
     # companions start, instead of N compilers racing on the companion computer's cores
@@ -242,19 +277,8 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
         opt.faults, n, gcs, lambda i: procs.kill(f"drone-{i}"), lambda i: _start_companion(opt, procs, i)
     )
     try:
-        sim = procs.start(
-            "sim",
-            "sim_bridge.sim.main",
-            ["--vehicles", str(n), "--scenario", str(scenario_copy), "--base-port", str(opt.mavlink_base_port),
-             "--truth-log", str(truth_path), *sim_faults,
-             *(["--signing-key", str(opt.signing_key)] if opt.signing_key else [])],
-            opt.out / "logs" / "sim.log",
-            stdout_pipe=True,
-            nice=SIM_NICE,
-        )  # fmt: skip
-        _wait_ready(sim, opt.out / "logs" / "sim.log", b"swarm-sim ready", "swarm-sim")
+        start_info.update(_start_vehicles(opt, procs, scenario_copy, truth_path, sim_faults))
         start_info["sim_ready_s"] = round(time.monotonic() - started, 2)
-        start_info["sim_nice"] = os.getpriority(os.PRIO_PROCESS, sim.pid)
         _start_companions(opt, procs)
         start_info["launched_s"] = round(time.monotonic() - started, 2)
         with SwarmControl(opt.swarm_id, [zenoh_endpoint(opt, i) for i in range(n)]) as ctl:
@@ -278,6 +302,12 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
     metrics["wall_time_s"] = round(time.monotonic() - started, 1)
     ticks = [_ticks(opt.out / "logs", i) for i in range(n)]  # each flight log parsed once, for both summaries
     metrics["realtime"] = realtime_summary(opt.out / "logs", ticks)
+    metrics["autopilot"] = opt.autopilot
+    if opt.px4 is not None:
+        rtf = real_time_factor(opt.out / "logs" / "px4-truth-raw.csv", n, metrics["realtime"]["mission_window"])
+        metrics["px4"] = {"dir": str(opt.px4.root), "params": dict(opt.px4.params), "real_time_factor": rtf}
+        metrics["px4_ekf2"] = opt.px4.ekf2()
+        metrics["px4_real_time_factor"] = _mean([*rtf["mission"]] if any(rtf["mission"]) else rtf["whole_run"])
     metrics["safety_filter"] = safety_summary(ticks)
     if opt.faults:
         metrics["faults"] = fault_outcome(opt.faults, injector, track, sc, traces, opt.out / "logs")
@@ -288,6 +318,42 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
         metrics["report_error"] = f"{exc.__class__.__name__}: {exc}"
     (opt.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
+
+
+def _start_vehicles(
+    opt: SilOptions, procs: ProcessGroup, scenario_copy: Path, truth_path: Path, sim_faults: list[str]
+) -> dict:
+    """swarm-sim, or PX4 SITL per drone and its truth recorder; blocks until they are ready (UserError if not)."""
+    n = opt.scenario.swarm.drones
+    if opt.px4 is not None:
+        o = opt.scenario.origin
+        rec = procs.start(
+            "px4-truth",
+            "sim_bridge.sil.px4_truth",
+            ["--drones", str(n), "--origin", f"{o.lat_deg!r},{o.lon_deg!r},{o.alt_m!r}", "--truth", str(truth_path),
+             "--raw", str(opt.out / "logs" / "px4-truth-raw.csv")],
+            opt.out / "logs" / "px4-truth.log",
+            stdout_pipe=True,
+        )  # fmt: skip
+        _wait_ready(rec, opt.out / "logs" / "px4-truth.log", TRUTH_READY.encode(), "the PX4 truth recorder")
+        return start_instances(opt.px4, opt.scenario, opt.out, procs)
+    sim = procs.start(
+        "sim",
+        "sim_bridge.sim.main",
+        ["--vehicles", str(n), "--scenario", str(scenario_copy), "--base-port", str(opt.mavlink_base_port),
+         "--truth-log", str(truth_path), *sim_faults,
+         *(["--signing-key", str(opt.signing_key)] if opt.signing_key else [])],
+        opt.out / "logs" / "sim.log",
+        stdout_pipe=True,
+        nice=SIM_NICE,
+    )  # fmt: skip
+    _wait_ready(sim, opt.out / "logs" / "sim.log", b"swarm-sim ready", "swarm-sim")
+    return {"sim_nice": os.getpriority(os.PRIO_PROCESS, sim.pid)}
+
+
+def _mean(values: list[float | None]) -> float | None:
+    got = [v for v in values if v is not None]
+    return round(sum(got) / len(got), 4) if got else None
 
 
 def mission_window(ticks: list[list[dict]], every: bool = True) -> tuple[float, float] | None:
@@ -421,7 +487,13 @@ def _booted(log: Path, size_before: int) -> bool:
 
 def _dead(procs: ProcessGroup) -> str | None:
     dead = procs.dead()
-    return "process exited early: " + ", ".join(f"{name} (code {code})" for name, code in dead) if dead else None
+    return "process exited early: " + "; ".join(_death(procs, name, code) for name, code in dead) if dead else None
+
+
+def _death(procs: ProcessGroup, name: str, code: int) -> str:
+    """Which process, for which drone, its exit code and where its log ends."""
+    drone = f" (drone {name[4:]}'s PX4 SITL)" if name.startswith("px4-") and name[4:].isdigit() else ""
+    return f"{name}{drone} exited with code {code}, {procs.log_tail(name)}"
 
 
 def _watch_flight(

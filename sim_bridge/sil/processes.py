@@ -45,6 +45,7 @@ class ProcessGroup:
     def __init__(self) -> None:
         self.procs: list[tuple[str, subprocess.Popen]] = []
         self._logs: list[IO[bytes]] = []
+        self._log_paths: dict[str, Path] = {}
 
     def start(
         self,
@@ -56,22 +57,48 @@ class ProcessGroup:
         nice: int = 0,
     ) -> subprocess.Popen:
         """`python -m module args`; `nice` is added to the child's niceness (negative: more CPU, if allowed)."""
+        return self.start_program(
+            name, [sys.executable, "-m", module, *args], log_path, stdout_pipe=stdout_pipe, nice=nice
+        )
+
+    def start_program(
+        self,
+        name: str,
+        argv: list[str],
+        log_path: Path | None,
+        stdout_pipe: bool = False,
+        nice: int = 0,
+        cwd: Path | None = None,
+        env: dict[str, str] | None = None,
+    ) -> subprocess.Popen:
+        """Any program (PX4 SITL's binary, in its working directory with its environment), owned as `start`'s."""
         out: int | IO[bytes] | None = subprocess.PIPE if stdout_pipe else None
         err: IO[bytes] | None = None
         if log_path is not None:
             f = log_path.open("ab")
             self._logs.append(f)
+            self._log_paths[name] = log_path
             err = f
             out = subprocess.PIPE if stdout_pipe else f
         proc = subprocess.Popen(
-            [sys.executable, "-m", module, *args],
+            argv,
             stdout=out,
             stderr=err,
             preexec_fn=_child_setup(nice),
             process_group=0,
+            cwd=cwd,
+            env=env,
         )
         self.procs.append((name, proc))
         return proc
+
+    def log_tail(self, name: str) -> str:
+        """Where child `name` logs and its last line, for a report of its death."""
+        path = self._log_paths.get(name)
+        if path is None:
+            return "no log"
+        lines = [ln for ln in path.read_text(errors="replace").splitlines() if ln.strip()] if path.exists() else []
+        return f"log {path}: {lines[-1].strip() if lines else 'no output'}"
 
     def kill(self, name: str) -> None:
         """SIGKILL the child `name` (a fault-injection flight's crash of a process) and forget it."""
