@@ -188,8 +188,8 @@ def start_instances(setup: Px4Setup, scenario: Scenario, out: Path, procs: Proce
                 waiting.discard(i)
         for name, code in procs.dead():
             raise UserError(
-                f"--sitl-dir {setup.root}: {name} (drone {name.split('-')[1]}) exited with code {code} before it was"
-                f" ready ({procs.log_tail(name)}); check that this PX4 build runs here"
+                f"--sitl-dir {setup.root}: {name} exited with code {code} before PX4 was ready"
+                f" ({procs.log_tail(name)}); check that this PX4 build runs here"
             )
         if waiting and time.monotonic() - t0 > READY_TIMEOUT_S:
             raise UserError(
