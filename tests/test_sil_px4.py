@@ -23,9 +23,9 @@ import pytest
 from companion.errors import UserError
 from companion.frames import GeoOrigin
 from companion.scenario import SCENARIO_DIR, load_scenario
+from sim_bridge.scoring.truth import read_truth
 from sim_bridge.sil import cli
 from sim_bridge.sil.px4_sitl import homes
-from sim_bridge.scoring.truth import read_truth
 
 REPO = Path(__file__).resolve().parent.parent
 SHORT = SCENARIO_DIR / "px4-short.toml"
