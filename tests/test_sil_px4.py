@@ -102,6 +102,7 @@ def test_three_drones_fly_real_px4_scored_on_its_ground_truth(tmp_path: Path, px
     o = sc.origin
     asked = np.array([GeoOrigin(o.lat_deg, o.lon_deg, o.alt_m).to_enu(*h)[:2] for h in homes(sc)])
     assert np.allclose(track.position[0, :, :2], asked, atol=0.3), (track.position[0], asked)
+    assert all(d < 0.3 for d in m["px4"]["homes"]["offset_m"]), m["px4"]["homes"]
     assert (track.mode == "offboard").any(axis=0).all() and track.armed.any(axis=0).all()
     # the walls reached the companions as virtual obstacles (SIH has no range sensor)
     cfg = (out / "configs" / "drone-0.toml").read_text()

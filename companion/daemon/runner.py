@@ -49,7 +49,7 @@ from companion.link.protocol import AutopilotLink, CommandResult
 from companion.mission import FormationSpec, MissionSpec
 from companion.settings import KeyProblem, validation_message
 
-VEHICLE_STALL_S = 0.5  # the vehicle's clock not advancing for this long (wall): tick on the wall clock
+VEHICLE_STALL_S = 0.3  # the vehicle's clock not advancing for this long (wall): tick on the wall clock
 POLL_S = 0.005  # how often a vehicle-paced daemon looks at the vehicle's clock between ticks
 
 

@@ -3,10 +3,11 @@
 The launcher writes one companion config per drone (MAVLink on the PX4 SITL port of
 its vehicle, Zenoh peers on loopback with explicit endpoints), starts the vehicles —
 `swarm-sim`, or with `--sitl px4` one real PX4 SITL per drone and the recorder of its
-ground truth (sim_bridge.sil.px4_sitl) — waits until they are ready, starts the companions, and, as `swarm-ctl start` would, waits
-until every drone reports wait_start and starts them all at once. It then watches the
-ground-truth log until every drone is past the goal line, a collision happens, a process
-dies, or the timeout; then it stops everything it started and scores the flight.
+ground truth (sim_bridge.sil.px4_sitl) — waits until they are ready, starts the
+companions, and, as `swarm-ctl start` would, waits until every drone reports wait_start
+and starts them all at once. It then watches the ground-truth log until every drone is
+past the goal line, a collision happens, a process dies, or the timeout; then it stops
+everything it started and scores the flight.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ from sim_bridge.sil.fault_outcome import fault_outcome
 from sim_bridge.sil.faults import COMPANION_KINDS, LEAVES_SWARM, SIM_KINDS, Fault
 from sim_bridge.sil.inject import FaultInjector, GroundStation
 from sim_bridge.sil.processes import ProcessGroup
-from sim_bridge.sil.px4_sitl import TRUTH_PORT_BASE, Px4Setup, real_time_factor, start_instances
+from sim_bridge.sil.px4_sitl import TRUTH_PORT_BASE, Px4Setup, flight_summary, start_instances
 from sim_bridge.sil.px4_truth import READY as TRUTH_READY
 from sim_bridge.sim.simulator import local_port_offset
 
@@ -304,10 +305,9 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
     metrics["realtime"] = realtime_summary(opt.out / "logs", ticks)
     metrics["autopilot"] = opt.autopilot
     if opt.px4 is not None:
-        rtf = real_time_factor(opt.out / "logs" / "px4-truth-raw.csv", n, metrics["realtime"]["mission_window"])
-        metrics["px4"] = {"dir": str(opt.px4.root), "params": dict(opt.px4.params), "real_time_factor": rtf}
-        metrics["px4_ekf2"] = opt.px4.ekf2()
-        metrics["px4_real_time_factor"] = _mean([*rtf["mission"]] if any(rtf["mission"]) else rtf["whole_run"])
+        raw = opt.out / "logs" / "px4-truth-raw.csv"
+        first = track.position[0] if len(track.t) else None
+        metrics.update(flight_summary(opt.px4, sc, first, raw, metrics["realtime"]["mission_window"]))
     metrics["safety_filter"] = safety_summary(ticks)
     if opt.faults:
         metrics["faults"] = fault_outcome(opt.faults, injector, track, sc, traces, opt.out / "logs")
@@ -349,11 +349,6 @@ def _start_vehicles(
     )  # fmt: skip
     _wait_ready(sim, opt.out / "logs" / "sim.log", b"swarm-sim ready", "swarm-sim")
     return {"sim_nice": os.getpriority(os.PRIO_PROCESS, sim.pid)}
-
-
-def _mean(values: list[float | None]) -> float | None:
-    got = [v for v in values if v is not None]
-    return round(sum(got) / len(got), 4) if got else None
 
 
 def mission_window(ticks: list[list[dict]], every: bool = True) -> tuple[float, float] | None:

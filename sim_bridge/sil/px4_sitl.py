@@ -158,6 +158,16 @@ def homes(scenario: Scenario) -> list[tuple[float, float, float]]:
     return [origin.to_geodetic(np.array([float(p[0]), float(p[1]), 0.0])) for p in scenario.start_positions()]
 
 
+def home_report(scenario: Scenario, first: np.ndarray | None) -> dict:
+    """Where each drone's home was asked for and where PX4 put it (its first truth sample; float32 lat/lon)."""
+    asked = scenario.start_positions()
+    report: dict = {"asked_enu": np.round(asked, 3).tolist()}
+    if first is not None:
+        report["reported_enu"] = np.round(first[:, :2], 3).tolist()
+        report["offset_m"] = np.round(np.linalg.norm(first[:, :2] - asked, axis=1), 3).tolist()
+    return report
+
+
 def check_ports(mavlink_base_port: int) -> None:
     if mavlink_base_port != OFFBOARD_PORT_BASE:
         raise UserError(
@@ -220,3 +230,22 @@ def real_time_factor(raw: Path, n: int, window: tuple[float, float] | None) -> d
         whole.append(rtf(mine))
         inside.append(rtf(mine[(mine[:, 0] >= window[0]) & (mine[:, 0] <= window[1])]) if window else None)
     return {"whole_run": whole, "mission": inside}
+
+
+def flight_summary(
+    setup: Px4Setup, scenario: Scenario, first: np.ndarray | None, raw: Path, window: tuple[float, float] | None
+) -> dict:
+    """What metrics.json says of PX4: its build, parameters, EKF2 settings, real-time factor (the mission's where
+    every drone flew one, else the whole run's; the mean over drones) and where it put the homes."""
+    rtf = real_time_factor(raw, scenario.swarm.drones, window)
+    chosen = [v for v in rtf["mission"] if v is not None] or [v for v in rtf["whole_run"] if v is not None]
+    return {
+        "px4": {
+            "dir": str(setup.root),
+            "params": dict(setup.params),
+            "real_time_factor": rtf,
+            "homes": home_report(scenario, first),
+        },
+        "px4_ekf2": setup.ekf2(),
+        "px4_real_time_factor": round(sum(chosen) / len(chosen), 4) if chosen else None,
+    }
