@@ -336,7 +336,7 @@ def _start_vehicles(
             stdout_pipe=True,
         )  # fmt: skip
         _wait_ready(rec, opt.out / "logs" / "px4-truth.log", TRUTH_READY.encode(), "the PX4 truth recorder")
-        return start_instances(opt.px4, opt.scenario, opt.out, procs)
+        return start_instances(opt.px4, opt.scenario, opt.out, procs, nice=SIM_NICE)
     sim = procs.start(
         "sim",
         "sim_bridge.sim.main",

@@ -176,8 +176,9 @@ def check_ports(mavlink_base_port: int) -> None:
         )
 
 
-def start_instances(setup: Px4Setup, scenario: Scenario, out: Path, procs: ProcessGroup) -> dict:
-    """Start one PX4 per drone and wait until each says it is ready for takeoff; UserError if one cannot."""
+def start_instances(setup: Px4Setup, scenario: Scenario, out: Path, procs: ProcessGroup, nice: int = 0) -> dict:
+    """Start one PX4 per drone (at `nice`, as the launcher runs swarm-sim: each stands in for an autopilot on its
+    own board) and wait until each says it is ready for takeoff; UserError if one cannot."""
     etc = prepare_etc(setup, out)
     logs = []
     asked = homes(scenario)
@@ -189,7 +190,9 @@ def start_instances(setup: Px4Setup, scenario: Scenario, out: Path, procs: Proce
         env = {**os.environ, "PX4_SIM_MODEL": MODEL, "PX4_HOME_LAT": f"{lat:.9f}", "PX4_HOME_LON": f"{lon:.9f}",
                "PX4_HOME_ALT": f"{alt:.3f}"}  # fmt: skip
         logs.append(wd / "out.log")
-        procs.start_program(px4_name(i), [str(setup.binary), "-i", str(i), "-d", str(etc)], logs[-1], cwd=wd, env=env)
+        procs.start_program(
+            px4_name(i), [str(setup.binary), "-i", str(i), "-d", str(etc)], logs[-1], nice=nice, cwd=wd, env=env
+        )
     t0 = time.monotonic()
     waiting = set(range(len(asked)))
     while waiting:
