@@ -35,6 +35,10 @@ class FlightSection(Strict):
     assemble_timeout_s: float = Field(
         default=45.0, gt=0.0, le=600.0, description="the swarm must be at altitude in offboard within this, or hold"
     )
+    clock: Literal["wall", "vehicle"] = Field(
+        default="wall",
+        description="what paces the control ticks: the wall clock, or the autopilot's (a SITL below real time)",
+    )
 
 
 class SafetySection(Strict):
