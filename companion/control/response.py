@@ -22,8 +22,10 @@ integrator exactly up to its value at the start: PX4 integrates ki (c - v) of th
 the companion sent and the velocity it reports. `ResponseShaper` keeps that sum and adds
 (drag v - i) / kp to every setpoint, which cancels the drag and the integrator in the equation
 above: what remains is (1 + kd) dv/dt = kp (c - v), a first-order lag of (1 + kd) / kp = 0.67 s
-after the delay. The safety filter's barriers and PRC's setpoint count on that lag
-(`latency`); the evaluation's lagged plant is the unshaped model, so the shaping is tested too.
+after the delay. The safety filter's barriers count on that lag (`latency`); the evaluation's
+lagged plant is the unshaped model, so the shaping is tested too. (PRC sending v + latency u for
+its planned acceleration u, a lead, cut passage 1's formation error from 0.27-0.30 to 0.24-0.28 m
+on that plant but stalled 3 of 6 passage-2 flights at the choke, against none: it is not done.)
 """
 
 from __future__ import annotations

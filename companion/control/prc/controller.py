@@ -96,9 +96,6 @@ class PrcParams(ReconfigurationTuning):
     shared_kappa: bool = Field(
         default=True, description="in formation, the smallest kappa of the drones flying it: the shape shrinks as one"
     )
-    response_lead: bool = Field(
-        default=True, description="send the setpoint the autopilot's velocity loop needs for the planned acceleration"
-    )
     keep_file: bool = Field(default=True, description="stay in single file while the drone followed is in it")
 
 
@@ -379,18 +376,9 @@ class PrcController:
         pos, vel = self.problem.trajectory(res.u.T.ravel(), pvec)
         pos, vel = np.asarray(pos).T, np.asarray(vel).T  # (P, 2)
         self._u, self._plan_t, self._plan_pos, self._plan_vel = res.u, t, pos, vel
-        return self._decision(t0, pos3, self._setpoint(v_clip, vel[0], res.u[:, 0]), pos, mode, kappa, "ok", diag)
+        return self._decision(t0, pos3, vel[0], pos, mode, kappa, "ok", diag)
 
     # -- helpers -----------------------------------------------------------------------------
-    def _setpoint(self, v: np.ndarray, v_next: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """The velocity setpoint for the plan's first step: the plan's next velocity, or (response_lead) the
-        setpoint from which the autopilot's velocity loop, shaped to a first-order lag (the core's
-        `ResponseShaper`), gives the planned acceleration u once its delay has passed: c = v + latency u.
-        Sending v + h u asks PX4 for a seventh of the acceleration the plan counts on."""
-        if not self.params.response_lead:
-            return v_next
-        return v + self.setup.response.latency * u
-
     def _opening_path(self, p: np.ndarray, offset: float) -> np.ndarray:
         """(P, 2) reference at v_ref: sideways to the opening's line (offset across u_ref), then along u_ref."""
         P, h, v = self.params.horizon_steps, self.params.step, self.setup.v_ref
