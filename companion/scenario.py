@@ -51,6 +51,17 @@ class WindSpec(Strict):
     turbulence: Literal["none", "light", "moderate", "severe"] = "none"
 
 
+class PositioningSpec(Strict):
+    """How well the vehicles know where they are: the simulator and the evaluation plants report their
+    position with this grade's estimate error (sim_bridge.sim.estimate); scoring stays on the truth."""
+
+    grade: Literal["rtk", "gps", "gps-stock", "ideal"] = Field(
+        default="rtk",
+        description="rtk: centimetres (an RTK fix); gps: PX4 on a plain GNSS fix (p95 0.13 m); "
+        "gps-stock: PX4 SIH with stock EKF2 noise (p95 ~0.5 m); ideal: no error (geometry tests)",
+    )
+
+
 class ObstacleSpec(Strict):
     polygon: list[Vec2]
 
@@ -74,6 +85,7 @@ class Scenario(Strict):
     swarm: SwarmSpec = SwarmSpec()
     obstacles: list[ObstacleSpec] = []
     wind: WindSpec = WindSpec()
+    positioning: PositioningSpec = PositioningSpec()
 
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
@@ -93,6 +105,14 @@ class Scenario(Strict):
         data = self.model_dump()
         data["swarm"]["drones"] = n
         return parse_model(Scenario, data, f"{self.name} with {n} drones")
+
+    def with_positioning(self, grade: str | None) -> Scenario:
+        """The same scenario at positioning `grade` (None: as declared), e.g. from a --positioning flag."""
+        if grade is None:
+            return self
+        data = self.model_dump()
+        data["positioning"]["grade"] = grade
+        return parse_model(Scenario, data, f"--positioning {grade}")
 
     def polygons(self) -> list[np.ndarray]:
         return [np.array(o.polygon, dtype=float) for o in self.obstacles]

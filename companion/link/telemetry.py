@@ -6,7 +6,8 @@ frozen snapshot replaced on every update, so the snapshot is consistent without 
 Everything is converted as it arrives: position from GLOBAL_POSITION_INT (never
 LOCAL_POSITION_NED: every autopilot has its own local origin) with the swarm's geodetic
 origin, NED to ENU, the heartbeat's mode through the dialect, a body-frame obstacle scan
-with the heading known when it came.
+with the heading known when it came, the estimate's horizontal accuracy from ODOMETRY's
+pose covariance (PX4 streams it at 30 Hz on the onboard link) or ESTIMATOR_STATUS (1 Hz).
 
 A value no vehicle reports (NaN yaw, a latitude past a pole, a charge above 100 %) is
 dropped and counted in `rejected`, so the last good value stays and nothing non-finite
@@ -83,6 +84,19 @@ class Telemetry:
             return
         self._set(battery_pct=float(remaining_pct))
 
+    def position_accuracy(self, var_north: float, var_east: float) -> None:
+        """The estimator's horizontal position variances (m^2); `position_sigma` becomes the 1-sigma along any
+        one horizontal direction (what a wall's distance is off by), sqrt of their mean."""
+        if not (math.isfinite(var_north) and math.isfinite(var_east) and var_north >= 0.0 and var_east >= 0.0):
+            self.rejected += 1
+            return
+        self._set(position_sigma=math.sqrt(0.5 * (var_north + var_east)))
+
+    def horizontal_accuracy(self, eph_m: float) -> None:
+        """PX4's eph (ESTIMATOR_STATUS.pos_horiz_accuracy): sqrt(var_north + var_east), m."""
+        half = 0.5 * eph_m * eph_m if eph_m >= 0.0 else math.nan
+        self.position_accuracy(half, half)
+
     def obstacle_distance(self, fields: Mapping[str, Any], now: float) -> None:
         self._set(obstacle=obstacle_scan(fields, self.state.yaw, now))
 
@@ -101,5 +115,9 @@ class Telemetry:
             self.landed_state(msg.landed_state)
         elif kind in ("BATTERY_STATUS", "SYS_STATUS"):
             self.battery(msg.battery_remaining)
+        elif kind == "ODOMETRY":
+            self.position_accuracy(msg.pose_covariance[0], msg.pose_covariance[6])  # row-major upper triangle: x, y
+        elif kind == "ESTIMATOR_STATUS":
+            self.horizontal_accuracy(msg.pos_horiz_accuracy)
         elif kind == "OBSTACLE_DISTANCE":
             self.obstacle_distance(msg.to_dict(), now)

@@ -26,6 +26,7 @@ from companion.link import signing
 from companion.link.px4 import OFFBOARD_PORT_BASE
 from companion.scenario import DEFAULT_SCENARIO, load_scenario
 from companion.settings import validation_message
+from sim_bridge.sim.estimate import GRADE_NAMES
 from sim_bridge.sim.personality import PERSONALITIES
 from sim_bridge.sim.simulator import Simulator, local_port_offset
 
@@ -56,6 +57,12 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
         type=int,
         default=None,
         help="also send every vehicle's MAVLink to this local UDP port, as PX4 SITL does to 14550 (default: off)",
+    )
+    p.add_argument(
+        "--positioning",
+        choices=GRADE_NAMES,
+        default=None,
+        help="the vehicles' position-estimate grade (default: the scenario's positioning.grade)",
     )
     p.add_argument(
         "--autopilot",
@@ -119,7 +126,7 @@ def _param_values(specs: list[str]) -> dict[str, float]:
 
 def _main(argv: list[str] | None = None) -> int:
     a = _args(argv)
-    scenario = load_scenario(a.scenario)
+    scenario = load_scenario(a.scenario).with_positioning(a.positioning)
     n = scenario.swarm.drones if a.vehicles is None else a.vehicles
     if n < 1:
         raise UserError(f"--vehicles {n}: need at least 1 vehicle")
@@ -161,6 +168,7 @@ def _main(argv: list[str] | None = None) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: sim.stop())
         print(sim.ready_line(), flush=True)
+        print(f"swarm-sim: positioning grade {scenario.positioning.grade}", file=sys.stderr, flush=True)
         sim.run(a.duration)
     finally:
         sim.close()

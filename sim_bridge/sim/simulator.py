@@ -24,6 +24,7 @@ from companion.frames import GeoOrigin
 from companion.link.px4 import VEHICLE_PORT_OFFSET
 from companion.scenario import Scenario
 from sim_bridge.sim.collisions import Contact, ContactDetector
+from sim_bridge.sim.estimate import GRADES, EstimateError
 from sim_bridge.sim.fleet import Fleet, Wind
 from sim_bridge.sim.lidar import Lidar
 from sim_bridge.sim.mavlink_endpoint import VehicleEndpoint
@@ -85,10 +86,13 @@ class Simulator:
         self.endpoints: list[VehicleEndpoint] = []
         starts = scenario.start_positions()
         n = len(starts)
+        grade = GRADES[scenario.positioning.grade]
         for i, start in enumerate(starts):
+            estimate = EstimateError(grade, (scenario.swarm.seed, i))
             v = Vehicle(
-                start, _params(personality, param_values or {}), heading, personality=personality, boot_time=boot
-            )
+                start, _params(personality, param_values or {}), heading, personality=personality, boot_time=boot,
+                estimate=estimate,
+            )  # fmt: skip
             ep = VehicleEndpoint(i, v, lidar, geo, base_port, boot, on_event=self._say_for(i + 1), gcs_port=gcs_port,
                                  signing_key=signing_key)  # fmt: skip
             ep.local = (ep.local[0], base_port + local_port_offset(n) + i)  # bound in open()

@@ -9,6 +9,10 @@ present and healthy in SYS_STATUS -> global and local position ok; PREARM_CHECK 
 -> armable; gyro/accel/mag healthy -> calibrated; a HOME_POSITION received -> home ok.
 A failed GPS clears its health bit, reports NO_FIX and stops GLOBAL_POSITION_INT; a failed
 lidar clears PROXIMITY and stops OBSTACLE_DISTANCE (`available`).
+
+Position and velocity are the vehicle's estimate (`Vehicle.reported_pos`), never the truth, and
+its accuracy is said as PX4 v1.16 says it on the onboard link: ODOMETRY's covariance (30 Hz),
+ESTIMATOR_STATUS (1 Hz) and GPS_RAW_INT's h_acc / v_acc / vel_acc, at the vehicle's grade.
 """
 
 from __future__ import annotations
@@ -54,6 +58,22 @@ SATELLITES = 10
 _UNUSED_CELL = 0xFFFF
 
 
+_EKF_HEALTHY = 1023  # ESTIMATOR_STATUS flags PX4 SIH reports in flight: attitude, velocities, positions, pred_*
+
+
+def _quaternion(roll: float, pitch: float, yaw: float) -> list[float]:
+    """w, x, y, z of the NED attitude (ZYX Euler)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return [
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ]
+
+
 def _i16(x: float) -> int:
     return max(-_INT16, min(_INT16, int(round(x))))
 
@@ -75,6 +95,8 @@ class Telemetry:
             MAV.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
             MAV.MAVLINK_MSG_ID_BATTERY_STATUS: self.battery_status,
             MAV.MAVLINK_MSG_ID_GPS_RAW_INT: self.gps_raw_int,
+            MAV.MAVLINK_MSG_ID_ODOMETRY: self.odometry,
+            MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS: self.estimator_status,
         }
 
     def available(self, mid: int) -> bool:
@@ -100,10 +122,11 @@ class Telemetry:
 
     def global_position_int(self, now: float) -> mavlink.MAVLink_message:
         v = self.v
-        lat, lon, alt = self.geo.to_geodetic(v.pos)
-        vn, ve, vd = enu_to_ned(v.vel) * 100.0
+        pos = v.reported_pos
+        lat, lon, alt = self.geo.to_geodetic(pos)
+        vn, ve, vd = enu_to_ned(v.reported_vel) * 100.0
         hdg = int(round(math.degrees(v.heading) * 100.0)) % 36000
-        rel_mm = int(round((v.pos[2] - v.home[2]) * 1000.0))
+        rel_mm = int(round((pos[2] - v.home[2]) * 1000.0))
         return self.mav.global_position_int_encode(
             self._ms(now),
             int(round(lat * 1e7)),
@@ -222,9 +245,11 @@ class Telemetry:
             return self.mav.gps_raw_int_encode(
                 usec, MAV.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 0xFFFF, 0xFFFF, 0xFFFF, 0xFFFF, 0
             )
-        lat, lon, alt = self.geo.to_geodetic(v.pos)
-        vn, ve = float(v.vel[1]), float(v.vel[0])
+        lat, lon, alt = self.geo.to_geodetic(v.reported_pos)
+        vel = v.reported_vel
+        vn, ve = float(vel[1]), float(vel[0])
         cog = int(round(math.degrees(math.atan2(ve, vn)) * 100.0)) % 36000
+        acc = v.estimate.grade.reported
         return self.mav.gps_raw_int_encode(
             usec,
             MAV.GPS_FIX_TYPE_3D_FIX,
@@ -236,4 +261,42 @@ class Telemetry:
             int(round(math.hypot(vn, ve) * 100.0)),
             cog,
             SATELLITES,
+            alt_ellipsoid=int(round(alt * 1000.0)),
+            h_acc=int(round(acc.gps_h_acc * 1000.0)),
+            v_acc=int(round(acc.gps_v_acc * 1000.0)),
+            vel_acc=int(round(acc.gps_vel_acc * 1000.0)),
         )
+
+    def odometry(self, now: float) -> mavlink.MAVLink_message:
+        """PX4's ODOMETRY: the local estimate (NED, MAV_FRAME_LOCAL_NED), the EKF's variances on the diagonals
+        (row-major upper triangles, NaN off them, as PX4 fills them)."""
+        v, acc = self.v, self.v.estimate.grade.reported
+        p, vel = v.local_ned()
+        pose = [math.nan] * 21
+        pose[0] = pose[6] = acc.sigma_h**2
+        pose[11] = acc.sigma_v**2
+        twist = [math.nan] * 21
+        twist[0] = twist[6] = twist[11] = acc.sigma_vel**2
+        roll, pitch, yaw = v.attitude()
+        q = _quaternion(roll, pitch, yaw)
+        rates = (float(x) for x in v.body.rates)
+        return self.mav.odometry_encode(
+            int((now - self.boot) * 1e6),
+            MAV.MAV_FRAME_LOCAL_NED,
+            MAV.MAV_FRAME_LOCAL_NED,  # PX4 v1.16 sends the velocity in the local frame too
+            *(float(x) for x in p),
+            q,
+            *(float(x) for x in vel),
+            *rates,
+            pose,
+            twist,
+            estimator_type=MAV.MAV_ESTIMATOR_TYPE_AUTOPILOT,
+        )
+
+    def estimator_status(self, now: float) -> mavlink.MAVLink_message:
+        """ESTIMATOR_STATUS: PX4's eph = sqrt(var_north + var_east) and epv (the test ratios all well inside 1)."""
+        acc = self.v.estimate.grade.reported
+        return self.mav.estimator_status_encode(
+            int((now - self.boot) * 1e6), _EKF_HEALTHY, 0.05, 0.05, 0.05, 0.1, 0.0, math.nan,
+            math.sqrt(2.0) * acc.sigma_h, acc.sigma_v,
+        )  # fmt: skip

@@ -31,6 +31,7 @@ import numpy as np
 
 from companion.frames import enu_to_ned
 from sim_bridge.sim.battery import Battery
+from sim_bridge.sim.estimate import GRADES, EstimateError
 from sim_bridge.sim.params import Params
 from sim_bridge.sim.personality import PX4, Personality
 from sim_bridge.sim.setpoint import Target
@@ -95,7 +96,9 @@ class Vehicle:
         on_event: Callable[[str], None] | None = None,
         personality: Personality = PX4,
         boot_time: float = 0.0,
+        estimate: EstimateError | None = None,
     ) -> None:
+        """`estimate`: the error of what it reports about its position (None: none, geometry tests)."""
         self.home = np.array([float(home_xy[0]), float(home_xy[1]), GROUND_Z])
         self.body = BodyState(self.home.copy(), att=np.array([0.0, 0.0, _wrap(heading)]))
         self.params = params or Params(autopilot=personality.name)
@@ -111,6 +114,7 @@ class Vehicle:
             self.mode = personality.behaviours[self._reported]
         self.failures: set[str] = set()  # "gps", "lidar", "motor1".."motor4"
         self.battery = Battery()
+        self.estimate = estimate or EstimateError(GRADES["ideal"], 0)
         self.on_event = on_event
         self._battery_warned = ""  # "", "low", "critical": what was already announced
         self._last_update: float | None = None
@@ -134,6 +138,15 @@ class Vehicle:
     @property
     def vel(self) -> np.ndarray:
         return self.body.vel
+
+    @property
+    def reported_pos(self) -> np.ndarray:
+        """Where its estimator says it is (MAVLink reports this; the truth log and the physics keep `pos`)."""
+        return self.body.pos + self.estimate.position
+
+    @property
+    def reported_vel(self) -> np.ndarray:
+        return self.body.vel + self.estimate.velocity
 
     @property
     def heading(self) -> float:
@@ -176,8 +189,8 @@ class Vehicle:
         return LandedState.IN_AIR
 
     def local_ned(self) -> tuple[np.ndarray, np.ndarray]:
-        """LOCAL_POSITION_NED: position relative to this vehicle's own start point, and velocity."""
-        return enu_to_ned(self.pos - self.home), enu_to_ned(self.vel)
+        """LOCAL_POSITION_NED: the estimate relative to this vehicle's own start point, and its velocity."""
+        return enu_to_ned(self.reported_pos - self.home), enu_to_ned(self.reported_vel)
 
     def attitude(self) -> tuple[float, float, float]:
         roll, pitch, yaw = (float(a) for a in self.body.att)
@@ -330,6 +343,7 @@ class Vehicle:
             p = self.params
             dt = max(0.0, now - self._last_update)
             self.battery.step(dt, self.body.thrust, self.armed, p.battery_drain_s, p.battery_min_pct)
+            self.estimate.step(dt)
         self._last_update = now
         if not self._booted and now >= self._boot_time + self.params.boot_s:  # personality: boot ends
             self._booted = True
