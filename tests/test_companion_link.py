@@ -52,6 +52,8 @@ sensing_range = 3.0
 [swarm]
 drones = 2
 start_positions = {[list(s) for s in STARTS]}
+[positioning]
+grade = "ideal"  # where the vehicle is, exactly: the frames are under test here (test_link_accuracy: the error)
 [[obstacles]]
 polygon = {EAST_WALL}
 [[obstacles]]
@@ -280,9 +282,28 @@ def test_both_backends_check_and_place_what_the_autopilot_says_alike(backend: st
         s = wait_state(link, "the next scan", lambda s: s.obstacle is not scan, 3.0)
         assert s.obstacle is not None and len(s.obstacle.ranges) == 0
         assert link.counters() == LinkCounters(rejected=3)
+
+        # the estimate's accuracy: ODOMETRY's variances, ESTIMATOR_STATUS's eph; NaN or negative dropped, counted
+        autopilot.send(odometry(autopilot.enc, 0.04, 0.05))
+        s = wait_state(link, "the odometry's sigma", lambda s: s.position_sigma is not None, 3.0)
+        assert s.position_sigma == pytest.approx(math.sqrt(0.045))
+        autopilot.send(odometry(autopilot.enc, math.nan, 0.05), autopilot.enc.estimator_status_encode(
+            0, 1023, 0, 0, 0, 0, 0, math.nan, -1.0, 0.3))  # fmt: skip
+        wait_state(link, "two more rejections", lambda _: link.counters().rejected == 5, 3.0)
+        assert link.state().position_sigma == pytest.approx(math.sqrt(0.045))
+        autopilot.send(autopilot.enc.estimator_status_encode(0, 1023, 0, 0, 0, 0, 0, math.nan, 0.3, 0.3))
+        s = wait_state(link, "the eph", lambda s: abs(s.position_sigma - 0.3 / math.sqrt(2.0)) < 1e-6, 3.0)
+        assert link.counters() == LinkCounters(rejected=5)
     finally:
         autopilot.close()
         link.close()
+
+
+def odometry(enc, var_north: float, var_east: float):
+    """PX4's ODOMETRY: its EKF's variances on the pose covariance's diagonal, NaN elsewhere."""
+    pose = [math.nan] * 21
+    pose[0], pose[6], pose[11] = var_north, var_east, 0.09
+    return enc.odometry_encode(0, 1, 1, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, pose, [math.nan] * 21)
 
 
 @pytest.mark.parametrize("dialect", [px4.DIALECT, ardupilot.DIALECT], ids=lambda d: d.name)

@@ -29,6 +29,8 @@ goal_line = 20.0
 [swarm]
 drones = 2
 start_positions = [[{STARTS[0][0]}, {STARTS[0][1]}], [{STARTS[1][0]}, {STARTS[1][1]}]]
+[positioning]
+grade = "ideal"  # exact positions: the frames are under test
 """
 
 

@@ -13,8 +13,9 @@ Which MAVSDK part does what, and why:
   autopilot's takeoff altitude itself, per autopilot, so the dialect's param7 is not
   needed), land. ActionResult is mapped back to a MAV_RESULT name; a timeout is "no
   COMMAND_ACK", as in `MavlinkLink`.
-- MavlinkDirect (raw MAVLink): HEARTBEAT, OBSTACLE_DISTANCE, DO_SET_MODE, and the
-  velocity setpoints.
+- MavlinkDirect (raw MAVLink): HEARTBEAT, OBSTACLE_DISTANCE, ODOMETRY and ESTIMATOR_STATUS
+  (the estimate's accuracy, read from the same fields as with pymavlink), DO_SET_MODE,
+  and the velocity setpoints.
   * Modes: the HEARTBEAT's custom_mode goes to the dialect verbatim, as with pymavlink.
     MAVSDK's FlightMode enum is its own lossy decoding of that same number (modes it
     does not know come out as UNKNOWN), so mapping it back would need a second,
@@ -135,6 +136,12 @@ def mavsdk_url(url: str, baud: int | None = None) -> str:
     return f"{scheme}://{m[1]}:{int(m[2])}"
 
 
+def _number(values: list, index: int) -> float:
+    """values[index] as a float; missing or not a number (MAVSDK writes NaN as null): NaN, which the setters count."""
+    x = values[index] if index < len(values) else None
+    return float(x) if isinstance(x, int | float) else math.nan
+
+
 def _quiet_debug(level: LogLevel, _message: str, _file: str | None, _line: int) -> bool:
     """MAVSDK logs every message it sees at DEBUG to stdout; keep its info, warnings and errors."""
     return level == LogLevel.DEBUG
@@ -196,6 +203,8 @@ class MavsdkLink:
             self.target_system = sysid
         direct.subscribe_message("HEARTBEAT", self._on_heartbeat)
         direct.subscribe_message("OBSTACLE_DISTANCE", self._on_obstacle)
+        direct.subscribe_message("ODOMETRY", self._on_odometry)
+        direct.subscribe_message("ESTIMATOR_STATUS", self._on_estimator_status)
         tel.subscribe_position(self._on_position)
         tel.subscribe_velocity_ned(self._on_velocity)
         tel.subscribe_attitude_euler(self._on_attitude)
@@ -227,6 +236,19 @@ class MavsdkLink:
         if f is not None:
             with self._state_lock:
                 self._telemetry.obstacle_distance(f, time.monotonic())
+
+    def _on_odometry(self, msg: MavlinkMessage, _ud) -> None:
+        f = self._fields(msg)
+        if f is not None:
+            cov = f.get("pose_covariance") or []
+            with self._state_lock:
+                self._telemetry.position_accuracy(_number(cov, 0), _number(cov, 6))
+
+    def _on_estimator_status(self, msg: MavlinkMessage, _ud) -> None:
+        f = self._fields(msg)
+        if f is not None:
+            with self._state_lock:
+                self._telemetry.horizontal_accuracy(_number([f.get("pos_horiz_accuracy")], 0))
 
     def _on_position(self, p, _ud) -> None:
         home = p.absolute_altitude_m - p.relative_altitude_m
