@@ -59,6 +59,11 @@ SCENARIO_MISTAKES = [
         lambda s: s.replace("[swarm]", '[swarm]\nslot_assignment = "random"'),
         ["swarm.slot_assignment", "'nearest' or 'by_id'"],
     ),
+    (
+        "unknown positioning grade",
+        lambda s: s.replace('grade = "rtk"', 'grade = "gnss"'),
+        ["positioning.grade", "'rtk', 'gps', 'gps-stock' or 'ideal'"],
+    ),
     ("not TOML", lambda s: s.replace("[mission]", "[mission"), ["not valid TOML"]),
 ]
 
@@ -83,6 +88,9 @@ def test_sil_flag_mistakes(tmp_path: Path) -> None:
         run("sim_bridge.sil.cli", "run", "--controller", "magic", "--out", str(tmp_path)), "--controller", "erc"
     )
     assert_one_line_error(run("sim_bridge.sil.cli", "run", "--drones", "0", "--out", str(tmp_path)), "--drones")
+    assert_one_line_error(
+        run("sim_bridge.sil.cli", "run", "--positioning", "gnss", "--out", str(tmp_path)), "--positioning", "gps-stock"
+    )
     short = tmp_path / "key.hex"
     short.write_text("abcd")
     assert_one_line_error(

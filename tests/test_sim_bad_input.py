@@ -80,6 +80,7 @@ def test_port_in_use():
         (("--cut-link", "0:-1:3"), "START >= 0"),
         (("--cut-link", "0:1:0", "--cut-link", "0:1:1"), "DURATION > 0"),
         (("--gcs-port", "80"), "--gcs-port 80"),
+        (("--positioning", "gnss"), "--positioning"),
         (("--signing-key", "/nonexistent/mavlink.key"), "--signing-key: cannot read /nonexistent/mavlink.key"),
     ],
     ids=[
@@ -92,6 +93,7 @@ def test_port_in_use():
         "cut-start",
         "cut-zero",
         "gcs-port",
+        "positioning",
         "signing-key",
     ],
 )

@@ -63,6 +63,7 @@ MISTAKES = [
     Mistake("scenario: polygon of 2 vertices", SC, "polygon = [[-8, -2], [0, -2], [0, 1], [5, 2.5], [15, 2.5], [20, -2]]", "polygon = [[-8, -2], [0, -2]]"),
     Mistake("scenario: starts for 2 of 5 drones", SC, "seed = 1", "seed = 1\nstart_positions = [[-7.0, 3.0], [-7.0, 5.0]]"),
     Mistake("scenario: bad slot assignment", SC, "seed = 1", 'seed = 1\nslot_assignment = "random"'),
+    Mistake("scenario: unknown positioning grade", SC, 'grade = "rtk"', 'grade = "gnss"'),
 ]  # fmt: skip
 
 

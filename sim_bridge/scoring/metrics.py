@@ -227,6 +227,7 @@ def score(
         "drones": n,
         "controller": controller,
         "scenario": scenario.name,
+        "positioning": scenario.positioning.grade,  # the estimate error flown (scored on the truth)
     }
     if flown:
         speed = np.linalg.norm(track.velocity[a : b + 1, :, :2], axis=-1)

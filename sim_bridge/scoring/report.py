@@ -47,7 +47,7 @@ def write_report(
         save(fig, out / name)
         drawn.append(name)
     index = out / "index.html"
-    title = f"{scenario.name}: {metrics.get('controller', '')}"
+    title = f"{scenario.name}: {metrics.get('controller', '')}, positioning {scenario.positioning.grade}"
     index.write_text(html_page(title, _metrics_table(metrics), drawn), encoding="utf-8")
     return index
 

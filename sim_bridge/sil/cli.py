@@ -1,7 +1,7 @@
 """`swarm-sil`: run a whole swarm in software-in-the-loop and score the flight.
 
     swarm-sil run [SCENARIO] [--drones N] [--controller NAME] [--out DIR] [--neighbour-range M] [--fault SPEC ...]
-                  [--signing-key FILE]
+                  [--signing-key FILE] [--positioning GRADE]
     swarm-sil faults [--kinds NAME,...] [--out DIR]
     swarm-sil eval [--scenarios NAME,...] [--controllers NAME,...] [--seeds 1-10] [--plant lagged] [--out DIR]
 
@@ -30,6 +30,7 @@ from companion.errors import UserError, run_cli
 from companion.link import signing
 from companion.scenario import DEFAULT_SCENARIO, load_scenario, resolve_scenario
 from sim_bridge.sil.faults import EXAMPLES, KINDS, parse_faults
+from sim_bridge.sim.estimate import GRADE_NAMES
 
 DEFAULT_CONTROLLER = "prc"
 
@@ -51,6 +52,12 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         default=None,
         metavar="M",
         help="the companions' zenoh.neighbour_range_m: only drones this close count (default: every one heard)",
+    )
+    run.add_argument(
+        "--positioning",
+        default=None,
+        metavar="GRADE",
+        help=f"the vehicles' position-estimate grade, one of {', '.join(GRADE_NAMES)} (default: the scenario's)",
     )
     run.add_argument(
         "--fault",
@@ -100,6 +107,7 @@ def _summary(m: dict, out: Path) -> str:
 
     rows = [
         ("scenario", f("scenario")), ("controller", f("controller")), ("drones", f("drones")),
+        ("positioning", f("positioning")),
         ("outcome", f("outcome")), ("success", f("success")), ("collisions", f("collisions")),
         ("min separation [m]", f("min_separation_m")), ("min obstacle clearance [m]", f("min_obstacle_clearance_m")),
         ("mean order", f("mean_order")), ("mean speed [m/s]", f("mean_speed_mps")),
@@ -142,8 +150,10 @@ def _main(argv: list[str] | None = None) -> int:
         return evaluate(args)
     if args.command == "faults":
         return _fault_matrix(args)
+    if args.positioning is not None and args.positioning not in GRADE_NAMES:
+        raise UserError(f"--positioning {args.positioning!r}: unknown grade; choose one of {', '.join(GRADE_NAMES)}")
     path = resolve_scenario(args.scenario)
-    scenario = load_scenario(path)
+    scenario = load_scenario(path).with_positioning(args.positioning)
     if args.drones is not None:
         if not 1 <= args.drones <= 64:
             raise UserError(f"--drones {args.drones}: must be between 1 and 64")
@@ -165,7 +175,8 @@ def _main(argv: list[str] | None = None) -> int:
     from sim_bridge.sil.launcher import SilOptions, run_sil
 
     print(
-        f"swarm-sil: flying {scenario.name} with {scenario.swarm.drones} drones ({args.controller}); output in {out}",
+        f"swarm-sil: flying {scenario.name} with {scenario.swarm.drones} drones ({args.controller}), positioning"
+        f" {scenario.positioning.grade}; output in {out}",
         flush=True,
     )
     metrics = run_sil(

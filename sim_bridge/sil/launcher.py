@@ -246,7 +246,7 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
             "sim",
             "sim_bridge.sim.main",
             ["--vehicles", str(n), "--scenario", str(scenario_copy), "--base-port", str(opt.mavlink_base_port),
-             "--truth-log", str(truth_path), *sim_faults,
+             "--truth-log", str(truth_path), "--positioning", sc.positioning.grade, *sim_faults,
              *(["--signing-key", str(opt.signing_key)] if opt.signing_key else [])],
             opt.out / "logs" / "sim.log",
             stdout_pipe=True,
