@@ -17,7 +17,8 @@ BASE = 24540
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("sim")
-    proc = start_sim(tmp, SCENARIO_DIR / "open-field.toml", 1, BASE)  # nothing to fly into
+    # nothing to fly into; exact positions (the sequence is under test, not the estimate)
+    proc = start_sim(tmp, SCENARIO_DIR / "open-field.toml", 1, BASE, "--positioning", "ideal")
     yield proc
     stop_sim(proc)
 
