@@ -32,6 +32,8 @@ def test_default_scenario_five_drones_succeeds(tmp_path: Path) -> None:
     assert metrics["controller"] == "prc"
     assert metrics["success"] is True and metrics["collisions"] == 0
     assert metrics["min_separation_m"] >= 0.4 and metrics["min_obstacle_clearance_m"] >= 0.0
+    # flown at the grade the scenario declares (its 1 m gaps assume RTK), and said so
+    assert metrics["positioning"] == "rtk" and "positioning rtk" in proc.stdout
     # started as swarm-ctl start would: once all five waited for it, every drone acknowledged it
     assert sorted(metrics["start"]["acks"]) == ["0", "1", "2", "3", "4"]
     assert all(a["accepted"] for a in metrics["start"]["acks"].values())
@@ -60,7 +62,7 @@ def test_default_scenario_five_drones_succeeds(tmp_path: Path) -> None:
     page = report.read_text()
     for name in PLOTS:
         assert (report.parent / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f'src="{name}"' in page, name
-    assert "mean_formation_error_m" in page
+    assert "mean_formation_error_m" in page and "positioning rtk" in page
     # no process the launcher started is left running
     leftover = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
     assert leftover.stdout.strip() == "", f"orphans: {leftover.stdout}"

@@ -46,6 +46,7 @@ from companion.scenario import Scenario, load_scenario
 from sim_bridge.eval.harness import PLANT_TAU, _single_thread, fly, setups_for
 from sim_bridge.eval.logged import LoggedFlight, flight_name, save_flight
 from sim_bridge.scoring.series import flight_series
+from sim_bridge.sim.estimate import check_positioning
 
 DEFAULT_SCENARIOS = ("thesis-passage-1", "thesis-passage-2")
 DEFAULT_SEEDS = "1-10"
@@ -358,13 +359,14 @@ def resolve(args) -> Grid:
     from companion.control.registry import CONTROLLERS, FORMATION_CONTROLLERS
     from companion.scenario import resolve_scenario
 
+    check_positioning(args.positioning)
     names = _names(args.scenarios) if args.scenarios is not None else list(DEFAULT_SCENARIOS)
     if not names:
         raise UserError("--scenarios: give at least one scenario file or bundled name")
     scenarios = []
     for name in names:
         try:
-            scenarios.append(load_scenario(resolve_scenario(name)))
+            scenarios.append(load_scenario(resolve_scenario(name)).with_positioning(args.positioning))
         except UserError as exc:
             raise UserError(f"--scenarios: {exc}") from None
     if args.drones is not None:

@@ -4,7 +4,10 @@ Per control tick (`dt` of the plant's time): each drone's `VehicleState` from th
 range scan (`n_rays` beams ray-cast against the scenario, optional Gaussian noise), the states
 its neighbours published `neighbour_delay` ticks earlier (the bus latency), then the core's
 tick; its setpoint goes to the plant, its autopilot commands are carried out by the plant, its
-record is kept. So an evaluation flies the daemon's lifecycle, failsafes, controller fallbacks,
+record is kept. Each core sees its vehicle as the autopilot would report it at the scenario's
+positioning grade (`sim_bridge.sim.estimate`: truth + a correlated error, and the sigma PX4
+reports), as swarm-sim's vehicles report it; the scan, the goal and the stall watch, like the
+plant's truth track, stay on the truth. So an evaluation flies the daemon's lifecycle, failsafes, controller fallbacks,
 safety filter and command bounds, and its records are the flight log's.
 
 The flight ends `goal_margin_s` after every drone passed the goal line ("goal"), when the
@@ -27,6 +30,7 @@ from companion.flight.state import ObstacleScan, VehicleState
 from companion.geometry import polygon_edges
 from companion.scenario import Scenario
 from sim_bridge.scoring.metrics import ControllerTrace
+from sim_bridge.sim.estimate import GRADES, EstimateError
 
 STALL_WINDOW_S = 20.0  # simulated s; None turns the stall detector off
 STALL_MARGIN_M = 0.5  # progress the rearmost drone must make within the window (v_ref 1 m/s covers 20 m)
@@ -129,6 +133,18 @@ class SwarmRun:
         return out
 
 
+def reported(truth: VehicleState, error: EstimateError) -> VehicleState:
+    """The vehicle as its autopilot reports it: its estimate, and the accuracy it claims."""
+    if truth.position is None:
+        return truth
+    return replace(
+        truth,
+        position=truth.position + error.position,
+        velocity=truth.velocity + error.velocity,
+        position_sigma=error.grade.reported.sigma_h,
+    )
+
+
 def fly_loop(
     scenario: Scenario,
     cores: list[FlightCore],
@@ -157,11 +173,14 @@ def fly_loop(
     events: list[list[Event]] = [[] for _ in range(n)]
     mission_start: float | None = None
     crossed: float | None = None
+    grade = GRADES[scenario.positioning.grade]
+    errors = [EstimateError(grade, (scenario.swarm.seed, i)) for i in range(n)]  # as swarm-sim seeds its vehicles
     k = 0
     while True:
         now = k * dt
-        states = [plant.vehicle(i, now) for i in range(n)]
-        pos = np.array([s.position if s.position is not None else np.full(3, np.nan) for s in states])
+        truth = [plant.vehicle(i, now) for i in range(n)]
+        pos = np.array([s.position if s.position is not None else np.full(3, np.nan) for s in truth])
+        states = [reported(s, e) for s, e in zip(truth, errors, strict=True)]
         ranges = cast_rays(pos, angles, edges, sensing)
         if range_noise > 0.0 and rng is not None:
             ranges = ranges + rng.normal(0.0, range_noise, ranges.shape)
@@ -210,6 +229,8 @@ def fly_loop(
         plant.setpoints(commands, now)
         k += 1
         plant.run_until(k * dt)
+        for e in errors:
+            e.step(dt)
 
 
 def _ended(

@@ -4,6 +4,7 @@
                   [--signing-key FILE] [--positioning GRADE]
     swarm-sil faults [--kinds NAME,...] [--out DIR]
     swarm-sil eval [--scenarios NAME,...] [--controllers NAME,...] [--seeds 1-10] [--plant lagged] [--out DIR]
+                   [--positioning GRADE]
 
 SCENARIO is a scenario file or the name of a bundled one (configs/scenarios/);
 with no arguments the default scenario is flown by its 5 drones. Exit code 0 on a
@@ -30,9 +31,10 @@ from companion.errors import UserError, run_cli
 from companion.link import signing
 from companion.scenario import DEFAULT_SCENARIO, load_scenario, resolve_scenario
 from sim_bridge.sil.faults import EXAMPLES, KINDS, parse_faults
-from sim_bridge.sim.estimate import GRADE_NAMES
+from sim_bridge.sim.estimate import GRADE_NAMES, check_positioning
 
 DEFAULT_CONTROLLER = "prc"
+POSITIONING_HELP = f"the vehicles' position-estimate grade, one of {', '.join(GRADE_NAMES)} (default: the scenario's)"
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
@@ -57,7 +59,7 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         "--positioning",
         default=None,
         metavar="GRADE",
-        help=f"the vehicles' position-estimate grade, one of {', '.join(GRADE_NAMES)} (default: the scenario's)",
+        help=POSITIONING_HELP,
     )
     run.add_argument(
         "--fault",
@@ -94,6 +96,7 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         default="lagged",
         help="ideal (velocity = command), lagged (default: tau 0.3 s) or jsbsim (the simulator's vehicles)",
     )
+    ev.add_argument("--positioning", default=None, metavar="GRADE", help=POSITIONING_HELP)
     ev.add_argument("--out", type=Path, default=None, help="output directory (default runs/eval-<time>)")
     ev.add_argument("--workers", type=int, default=None, help="processes (default: min(2, cpus))")
     ev.add_argument("--time-limit", type=float, default=None, help="simulated s per flight (default: the scenario's)")
@@ -150,8 +153,7 @@ def _main(argv: list[str] | None = None) -> int:
         return evaluate(args)
     if args.command == "faults":
         return _fault_matrix(args)
-    if args.positioning is not None and args.positioning not in GRADE_NAMES:
-        raise UserError(f"--positioning {args.positioning!r}: unknown grade; choose one of {', '.join(GRADE_NAMES)}")
+    check_positioning(args.positioning)
     path = resolve_scenario(args.scenario)
     scenario = load_scenario(path).with_positioning(args.positioning)
     if args.drones is not None:

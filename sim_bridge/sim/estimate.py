@@ -32,6 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.errors import UserError
+
 
 @dataclass(frozen=True)
 class AxisError:
@@ -150,3 +152,9 @@ class EstimateError:
     def velocity(self) -> np.ndarray:
         """(3,) ENU velocity error, m/s."""
         return self._rot @ self._v
+
+
+def check_positioning(grade: str | None) -> None:
+    """A --positioning flag's value: None (the scenario's) or a grade; otherwise one line naming the grades."""
+    if grade is not None and grade not in GRADES:
+        raise UserError(f"--positioning {grade!r}: unknown grade; choose one of {', '.join(GRADES)}")

@@ -26,7 +26,7 @@ from companion.link import signing
 from companion.link.px4 import OFFBOARD_PORT_BASE
 from companion.scenario import DEFAULT_SCENARIO, load_scenario
 from companion.settings import validation_message
-from sim_bridge.sim.estimate import GRADE_NAMES
+from sim_bridge.sim.estimate import GRADE_NAMES, check_positioning
 from sim_bridge.sim.personality import PERSONALITIES
 from sim_bridge.sim.simulator import Simulator, local_port_offset
 
@@ -60,9 +60,9 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
     )
     p.add_argument(
         "--positioning",
-        choices=GRADE_NAMES,
         default=None,
-        help="the vehicles' position-estimate grade (default: the scenario's positioning.grade)",
+        metavar="GRADE",
+        help=f"the vehicles' position-estimate grade, one of {', '.join(GRADE_NAMES)} (default: the scenario's)",
     )
     p.add_argument(
         "--autopilot",
@@ -126,6 +126,7 @@ def _param_values(specs: list[str]) -> dict[str, float]:
 
 def _main(argv: list[str] | None = None) -> int:
     a = _args(argv)
+    check_positioning(a.positioning)
     scenario = load_scenario(a.scenario).with_positioning(a.positioning)
     n = scenario.swarm.drones if a.vehicles is None else a.vehicles
     if n < 1:
