@@ -8,14 +8,16 @@ import numpy as np
 import pytest
 
 from companion.control.erc import ErcController
+from companion.flight.state import VehicleState
 from companion.geometry import polygon_edges, ray_distances
 from companion.scenario import ObstacleSpec, load_scenario
 from sim_bridge.eval import harness
 from sim_bridge.eval.harness import fly, fly_many, plant_step
-from sim_bridge.eval.loop import cast_rays
+from sim_bridge.eval.loop import cast_rays, reported
+from sim_bridge.sim.estimate import GRADES, EstimateError
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
-OPEN = load_scenario(SCENARIOS / "open-field.toml")
+OPEN = load_scenario(SCENARIOS / "open-field.toml").with_positioning("ideal")  # the harness's mechanics, exactly
 PASSAGE = load_scenario(SCENARIOS / "thesis-passage-1.toml")
 
 
@@ -116,6 +118,25 @@ def test_commands_take_effect_delay_ticks_late(delay):
     f = fly(OPEN, "erc", seed=1, tau=0.0, command_delay=delay, time_limit=3.0)  # ideal plant: v = command
     assert np.all(f.velocities[: delay + 1] == 0.0)
     assert np.array_equal(f.velocities[delay + 1 :], f.commands[: len(f.t) - delay - 1])
+
+
+def test_the_cores_see_the_estimate_at_the_scenarios_grade_and_the_track_keeps_the_truth():
+    """The same seeded error as swarm-sim's vehicle i at (swarm.seed, i), stepped every tick; PX4's sigma."""
+    sc = OPEN.with_positioning("gps-stock")
+    f = fly(sc, "erc", seed=1, time_limit=3.0)
+    grade = GRADES["gps-stock"]
+    for i in range(sc.swarm.drones):
+        e, want = EstimateError(grade, (1, i)), []
+        for _ in f.t:
+            want.append(e.position)
+            e.step(0.1)
+        assert np.allclose(f.positions[:, i] - f.track.position[::5, i], want, atol=1e-9)
+    assert f.metrics()["positioning"] == "gps-stock"
+    e = EstimateError(grade, (1, 0))
+    told = reported(VehicleState(position=np.zeros(3)), e)
+    assert told.position_sigma == grade.reported.sigma_h and np.array_equal(told.position, e.position)
+    blind = VehicleState()
+    assert reported(blind, e) is blind  # no fix: nothing to be off from
 
 
 def test_bad_settings_are_refused():

@@ -83,7 +83,7 @@ class Flight:
     track: TruthTrack  # ground truth, mode "offboard" throughout
     traces: list[ControllerTrace]  # per drone, from its Decisions
     t: np.ndarray  # (K,) tick times
-    positions: np.ndarray  # (K, N, 3) true positions the decisions were made from
+    positions: np.ndarray  # (K, N, 3) the positions the decisions were made from (the autopilot's estimate)
     velocities: np.ndarray  # (K, N, 3)
     modes: np.ndarray  # (K, N) str
     kappas: np.ndarray  # (K, N)
