@@ -19,10 +19,12 @@ offset of the two origins removed: tests/test_estimate.py holds them against the
   tail heavier than a round error's; the direction is drawn per vehicle.
 - `rtk`: an RTK fix, centimetres (what the thesis' 1 m passages assume).
 - `ideal`: no error, for tests that check geometry only.
-`Reported` is what PX4 v1.16 says about that estimate on its onboard link (measured on SIH at
-the gps grades, tests/test_estimate.py): its EKF's covariance (ODOMETRY, 30 Hz; ESTIMATOR_STATUS,
-1 Hz) and the GNSS receiver's accuracies (GPS_RAW_INT). PX4 does not report its true error:
-with stock EKF2 on SIH its velocity sigma is overconfident (0.10 m/s reported, ~0.26 m/s real).
+`Reported` is what PX4 v1.16 says about that estimate on its onboard link: its EKF's covariance
+(ODOMETRY, 30 Hz; ESTIMATOR_STATUS, 1 Hz) and the GNSS receiver's accuracies (GPS_RAW_INT).
+Measured on SIH in flight (takeoff, then offboard legs like the reference's): position sigma
+per axis 0.21 m with the EKF settings (its real per-axis rms error 0.05 m: conservative) and
+0.205 m stock (real 0.17 m); velocity sigma 0.17 m/s (real 0.09) and 0.10 m/s stock (real 0.26:
+overconfident). PX4 reports what its filter believes, not its error.
 """
 
 from __future__ import annotations
