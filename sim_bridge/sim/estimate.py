@@ -137,7 +137,7 @@ class EstimateError:
 
     def step(self, dt: float) -> None:
         """Advance by dt seconds (exact for the velocity error; the position integrates it over the step)."""
-        if dt <= 0.0:
+        if dt <= 0.0 or not self._sv.any():  # ideal: nothing moves (and no time spent on it)
             return
         a = np.exp(-dt / self._tv)
         b = np.exp(-dt / self._tp)
