@@ -1,10 +1,11 @@
 """`swarm-sil`: run a whole swarm in software-in-the-loop and score the flight.
 
     swarm-sil run [SCENARIO] [--drones N] [--controller NAME] [--out DIR] [--neighbour-range M] [--fault SPEC ...]
-                  [--signing-key FILE] [--sitl swarm-sim|px4] [--sitl-dir DIR] [--sitl-param NAME=VALUE ...]
-                  [--px4-defaults]
+                  [--signing-key FILE] [--positioning GRADE] [--sitl swarm-sim|px4] [--sitl-dir DIR]
+                  [--sitl-param NAME=VALUE ...] [--px4-defaults]
     swarm-sil faults [--kinds NAME,...] [--out DIR]
     swarm-sil eval [--scenarios NAME,...] [--controllers NAME,...] [--seeds 1-10] [--plant lagged] [--out DIR]
+                   [--positioning GRADE]
 
 `--sitl px4` flies real PX4 SITL (the SIH quadrotor, one instance per drone) from the PX4 build
 directory DIR (a checkout's build/px4_sitl_default, or the unpacked ../shared/px4-sih tarball;
@@ -35,9 +36,11 @@ from companion.errors import UserError, run_cli
 from companion.link import signing
 from companion.scenario import DEFAULT_SCENARIO, load_scenario, resolve_scenario
 from sim_bridge.sil.faults import EXAMPLES, KINDS, SIM_KINDS, parse_faults
-from sim_bridge.sil.px4_sitl import SIH_EKF2, Px4Setup, check_ports, find_build, parse_params
+from sim_bridge.sil.px4_sitl import PX4_ESTIMATE, SIH_EKF2, Px4Setup, check_ports, find_build, parse_params
+from sim_bridge.sim.estimate import GRADE_NAMES, check_positioning
 
 DEFAULT_CONTROLLER = "prc"
+POSITIONING_HELP = f"the vehicles' position-estimate grade, one of {', '.join(GRADE_NAMES)} (default: the scenario's)"
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
@@ -57,6 +60,12 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         default=None,
         metavar="M",
         help="the companions' zenoh.neighbour_range_m: only drones this close count (default: every one heard)",
+    )
+    run.add_argument(
+        "--positioning",
+        default=None,
+        metavar="GRADE",
+        help=POSITIONING_HELP,
     )
     run.add_argument(
         "--fault",
@@ -119,6 +128,7 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         default="lagged",
         help="ideal (velocity = command), lagged (default: tau 0.3 s) or jsbsim (the simulator's vehicles)",
     )
+    ev.add_argument("--positioning", default=None, metavar="GRADE", help=POSITIONING_HELP)
     ev.add_argument("--out", type=Path, default=None, help="output directory (default runs/eval-<time>)")
     ev.add_argument("--workers", type=int, default=None, help="processes (default: min(2, cpus))")
     ev.add_argument("--time-limit", type=float, default=None, help="simulated s per flight (default: the scenario's)")
@@ -134,6 +144,7 @@ def _summary(m: dict, out: Path) -> str:
         ("scenario", f("scenario")), ("controller", f("controller")), ("drones", f("drones")),
         ("autopilot", f("autopilot")),
         *([("PX4 EKF2", f("px4_ekf2")), ("PX4 real-time factor", f("px4_real_time_factor"))] if "px4" in m else []),
+        ("positioning", f("positioning")),
         ("outcome", f("outcome")), ("success", f("success")), ("collisions", f("collisions")),
         ("min separation [m]", f("min_separation_m")), ("min obstacle clearance [m]", f("min_obstacle_clearance_m")),
         ("mean order", f("mean_order")), ("mean speed [m/s]", f("mean_speed_mps")),
@@ -176,8 +187,9 @@ def _main(argv: list[str] | None = None) -> int:
         return evaluate(args)
     if args.command == "faults":
         return _fault_matrix(args)
+    check_positioning(args.positioning)
     path = resolve_scenario(args.scenario)
-    scenario = load_scenario(path)
+    scenario = load_scenario(path).with_positioning(args.positioning)
     if args.drones is not None:
         if not 1 <= args.drones <= 64:
             raise UserError(f"--drones {args.drones}: must be between 1 and 64")
@@ -196,11 +208,15 @@ def _main(argv: list[str] | None = None) -> int:
         except signing.SigningKeyError as exc:
             raise UserError(f"--signing-key: {exc}") from None
     px4 = _px4_setup(args, faults)
+    if px4 is not None and args.positioning is not None:
+        raise UserError("--positioning: PX4 SITL flies its own estimate; --px4-defaults flies stock EKF2 instead")
     out = args.out or Path("runs") / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     from sim_bridge.sil.launcher import SilOptions, run_sil
 
+    grade = PX4_ESTIMATE if px4 is not None else scenario.positioning.grade
     print(
-        f"swarm-sil: flying {scenario.name} with {scenario.swarm.drones} drones ({args.controller}); output in {out}",
+        f"swarm-sil: flying {scenario.name} with {scenario.swarm.drones} drones ({args.controller}), positioning"
+        f" {grade}; output in {out}",
         flush=True,
     )
     if px4 is not None:

@@ -49,7 +49,7 @@ from sim_bridge.sil.fault_outcome import fault_outcome
 from sim_bridge.sil.faults import COMPANION_KINDS, LEAVES_SWARM, SIM_KINDS, Fault
 from sim_bridge.sil.inject import FaultInjector, GroundStation
 from sim_bridge.sil.processes import ProcessGroup
-from sim_bridge.sil.px4_sitl import TRUTH_PORT_BASE, Px4Setup, flight_summary, start_instances
+from sim_bridge.sil.px4_sitl import PX4_ESTIMATE, TRUTH_PORT_BASE, Px4Setup, flight_summary, start_instances
 from sim_bridge.sil.px4_truth import READY as TRUTH_READY
 from sim_bridge.sim.simulator import local_port_offset
 
@@ -311,6 +311,8 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
         metrics.update(flight_summary(opt.px4, sc, first, raw, metrics["realtime"]["mission_window"]))
     metrics["safety_filter"] = safety_summary(ticks)
     metrics.update(safe_hold_summary(opt.out / "logs", n))
+    if opt.px4 is not None:
+        metrics["positioning"] = PX4_ESTIMATE
     if opt.faults:
         metrics["faults"] = fault_outcome(opt.faults, injector, track, sc, traces, opt.out / "logs")
     try:  # the plots must never cost the metrics
@@ -343,7 +345,7 @@ def _start_vehicles(
         "sim",
         "sim_bridge.sim.main",
         ["--vehicles", str(n), "--scenario", str(scenario_copy), "--base-port", str(opt.mavlink_base_port),
-         "--truth-log", str(truth_path), *sim_faults,
+         "--truth-log", str(truth_path), "--positioning", opt.scenario.positioning.grade, *sim_faults,
          *(["--signing-key", str(opt.signing_key)] if opt.signing_key else [])],
         opt.out / "logs" / "sim.log",
         stdout_pipe=True,

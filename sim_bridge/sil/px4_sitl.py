@@ -39,6 +39,7 @@ MODEL = "sihsim_quadx"
 AIRFRAME = Path("init.d-posix") / "airframes" / "10040_sihsim_quadx"
 # SIH's IMU noise against EKF2's model: measured on PX4 v1.16.0 SIH, p95 position error 0.44-0.60 m stock,
 # 0.12-0.13 m with these (../shared/px4-sih/README.md); an artefact of the simulation, not of PX4
+PX4_ESTIMATE = "PX4's own EKF2 estimate"  # what a PX4 SITL flight flies, whatever the scenario's grade says
 SIH_EKF2 = {"EKF2_GYR_NOISE": "0.18", "EKF2_ACC_NOISE": "2.0"}
 READY_LINE = b"Ready for takeoff!"
 READY_TIMEOUT_S = 60.0  # N instances booting at once on 2 cores; one alone takes about 3 s
