@@ -2,7 +2,11 @@
 
 Every field carries its PX4 name, range and type, so the parameter protocol, the mode
 logic and the cascaded controller read the same values and a client's PARAM_SET takes
-effect at once. Defaults are PX4 v1.16's unless the comment says otherwise.
+effect at once. Defaults are what PX4 v1.16.0 SITL with the SIH quadrotor (airframe 10040)
+reports: PX4's own definitions (ranges from src/modules/mc_pos_control/*_params.c and the
+commander's, navigator's and battery's), with what that airframe's startup scripts set
+(rc.mc_defaults: RTL_RETURN_ALT 30; SITL's rcS: COM_LOW_BAT_ACT 3). A SIL or test that needs
+another value sets it as a user would: `swarm-sim --param NAME=VALUE` or PARAM_SET.
 """
 
 from __future__ import annotations
@@ -38,21 +42,24 @@ class Params:
 
     # commander / navigator
     takeoff_alt: float = _p("MIS_TAKEOFF_ALT", 2.5, 0.0, 80.0)  # m above home when takeoff param7 is NaN
-    takeoff_speed: float = _p("MPC_TKO_SPEED", 1.5, 0.1, 5.0)  # m/s
-    land_speed: float = _p("MPC_LAND_SPEED", 0.7, 0.1, 3.0)  # m/s
+    takeoff_speed: float = _p("MPC_TKO_SPEED", 1.5, 1.0, 5.0)  # m/s
+    takeoff_ramp_s: float = _p("MPC_TKO_RAMP_T", 3.0, 0.0, 5.0)  # s: the climb-rate limit ramps up this long
+    spoolup_s: float = _p("COM_SPOOLUP_TIME", 1.0, 0.0, 30.0)  # s after arming before a takeoff may start
+    takeoff_alt_rad: float = _p("NAV_MC_ALT_RAD", 0.8, 0.05, 5.0)  # m: the takeoff is done this close below
+    land_speed: float = _p("MPC_LAND_SPEED", 0.7, 0.6, 4.0)  # m/s
     disarm_preflight_s: float = _p("COM_DISARM_PRFLT", 10.0, -1.0, 30.0)
     disarm_land_s: float = _p("COM_DISARM_LAND", 2.0, -1.0, 30.0)  # landed in a non-landing mode
     offboard_loss_s: float = _p("COM_OF_LOSS_T", 1.0, 0.0, 60.0)
     offboard_loss_action: int = _p(
         "COM_OBL_RC_ACT", 0, 0, 7, INT
     )  # 0 position, 1 altitude, 2 manual, 3 rtl, 4 land, 5 hold
-    rtl_alt: float = _p("RTL_RETURN_ALT", 5.0, 0.0, 150.0)  # PX4 default 60 m; 5 m suits a swarm demo
+    rtl_alt: float = _p("RTL_RETURN_ALT", 30.0, 0.0, 150.0)  # m: 60 in RTL's definition, 30 from rc.mc_defaults
     failure_injection: int = _p("SYS_FAILURE_EN", 0, 0, 1, INT)  # MAV_CMD_INJECT_FAILURE accepted only when 1
     battery_low: float = _p("BAT_LOW_THR", 0.15, 0.12, 0.5)  # fraction of capacity: warn
     battery_critical: float = _p("BAT_CRIT_THR", 0.07, 0.05, 0.5)  # fraction: failsafe action
-    battery_action: int = _p("COM_LOW_BAT_ACT", 2, 0, 3, INT)  # 0 warn, 2 land, 3 rtl at critical
-    battery_drain_s: float = _p("SIM_BAT_DRAIN", 0.0, 0.0, 86400.0)  # PX4 SITL's: empty the pack in this
-    # many armed seconds (0, our default: drain with thrust instead); it stops at SIM_BAT_MIN_PCT
+    battery_action: int = _p("COM_LOW_BAT_ACT", 3, 0, 3, INT)  # 0 warn, 2 land, 3 rtl at critical (SITL's rcS: 3)
+    battery_drain_s: float = _p("SIM_BAT_DRAIN", 60.0, 0.0, 86400.0)  # PX4 SITL's battery simulator: empty
+    # the pack in this many armed seconds, stopping at SIM_BAT_MIN_PCT (0, ours: drain with thrust instead)
     battery_min_pct: float = _p("SIM_BAT_MIN_PCT", 50.0, 0.0, 100.0)
     # ours, after ArduPilot SITL's SIM_WIND_*: a gust blowing on top of the scenario's wind while set,
     # e.g. by a fault-injection flight over the GCS port (PARAM_SET); turbulence 0 keeps the scenario's
@@ -60,27 +67,35 @@ class Params:
     gust_from_deg: float = _p("SIM_GUST_DIR", 0.0, 0.0, 360.0)  # where it blows from: 0 north, 90 east
     gust_turbulence: int = _p("SIM_GUST_TURB", 0, 0, 3, INT)  # 1 light, 2 moderate, 3 severe
     # multicopter position control (mc_pos_control), ENU inside, limits as in PX4
-    cruise_speed: float = _p("MPC_XY_CRUISE", 5.0, 0.0, 20.0)  # auto-mode horizontal speed
+    cruise_speed: float = _p("MPC_XY_CRUISE", 5.0, 3.0, 20.0)  # auto-mode horizontal speed
     max_speed_xy: float = _p("MPC_XY_VEL_MAX", 12.0, 0.0, 20.0)
     max_speed_up: float = _p("MPC_Z_VEL_MAX_UP", 3.0, 0.5, 8.0)
     max_speed_down: float = _p("MPC_Z_VEL_MAX_DN", 1.5, 0.5, 4.0)
-    max_accel_xy: float = _p("MPC_ACC_HOR_MAX", 5.0, 2.0, 15.0)
-    max_accel_up: float = _p("MPC_ACC_UP_MAX", 4.0, 2.0, 15.0)
+    auto_speed_up: float = _p("MPC_Z_V_AUTO_UP", 3.0, 0.5, 8.0)  # auto modes' climb rate
+    auto_speed_down: float = _p("MPC_Z_V_AUTO_DN", 1.5, 0.5, 4.0)
+    max_accel_xy: float = _p("MPC_ACC_HOR_MAX", 5.0, 2.0, 15.0)  # manual modes' (offboard: only the tilt limits)
+    max_accel_up: float = _p("MPC_ACC_UP_MAX", 4.0, 2.0, 15.0)  # auto modes' trajectory
     max_accel_down: float = _p("MPC_ACC_DOWN_MAX", 3.0, 2.0, 15.0)
+    jerk_auto: float = _p("MPC_JERK_AUTO", 4.0, 1.0, 80.0)  # auto modes' trajectory, m/s^3
     tilt_max: float = _p("MPC_TILTMAX_AIR", math.radians(45.0), math.radians(20.0), math.radians(89.0), scale=_DEG)
+    tilt_max_takeoff: float = _p(
+        "MPC_TILTMAX_LND", math.radians(12.0), math.radians(5.0), math.radians(89.0), scale=_DEG
+    )  # during the takeoff ramp
     pos_gain_xy: float = _p("MPC_XY_P", 0.95, 0.0, 2.0)
-    pos_gain_z: float = _p("MPC_Z_P", 1.0, 0.0, 2.0)
-    vel_p_xy: float = _p("MPC_XY_VEL_P_ACC", 4.0, 1.2, 5.0)  # the bundled airframe's tuning (PX4 default 1.8)
+    pos_gain_z: float = _p("MPC_Z_P", 1.0, 0.1, 1.5)
+    vel_p_xy: float = _p("MPC_XY_VEL_P_ACC", 1.8, 1.2, 5.0)
     vel_i_xy: float = _p("MPC_XY_VEL_I_ACC", 0.4, 0.0, 60.0)
-    vel_d_xy: float = _p("MPC_XY_VEL_D_ACC", 0.2, 0.0, 2.0)
+    vel_d_xy: float = _p("MPC_XY_VEL_D_ACC", 0.2, 0.1, 2.0)
     vel_p_z: float = _p("MPC_Z_VEL_P_ACC", 4.0, 2.0, 15.0)
     vel_i_z: float = _p("MPC_Z_VEL_I_ACC", 2.0, 0.2, 3.0)
     vel_d_z: float = _p("MPC_Z_VEL_D_ACC", 0.0, 0.0, 2.0)
-    hover_thrust: float = _p("MPC_THR_HOVER", 0.29, 0.1, 0.8)  # the bundled airframe's, as its airframe file would set
-    thrust_min: float = _p("MPC_THR_MIN", 0.12, 0.05, 1.0)
+    vel_deriv_lp_hz: float = _p("MPC_VELD_LP", 5.0, 0.0, 10.0)  # low pass of the velocity derivative (D term)
+    hover_thrust: float = _p("MPC_THR_HOVER", 0.5, 0.1, 0.8)  # SIH's airframe really hovers at 0.49
+    thrust_min: float = _p("MPC_THR_MIN", 0.12, 0.05, 0.5)
     thrust_max: float = _p("MPC_THR_MAX", 1.0, 0.0, 1.0)
+    thrust_xy_margin: float = _p("MPC_THR_XY_MARG", 0.3, 0.0, 0.5)  # kept for horizontal control
     yaw_gain: float = _p("MC_YAW_P", 2.8, 0.0, 5.0)
-    max_yaw_rate: float = _p("MPC_YAWRAUTO_MAX", math.radians(45.0), 0.0, math.radians(360.0), scale=_DEG)
+    max_yaw_rate: float = _p("MPC_YAWRAUTO_MAX", math.radians(45.0), math.radians(5.0), math.radians(360.0), scale=_DEG)
     # ArduPilot Copter personality (`sim_bridge.sim.personality`); ArduPilot's names where it has them
     guided_timeout_s: float = _ap("GUID_TIMEOUT", 3.0, 0.1, 5.0)  # GUIDED stops this long after the last setpoint
     initial_mode: int = _ap("INITIAL_MODE", 0, 0, 28, INT)  # Copter mode number entered when boot ends (STABILIZE)
