@@ -224,7 +224,9 @@ def main(argv: list[str]) -> int:
     checks = compare(flight.figures(), median)
     print(table(checks))
     lo, hi = PX4_TAKEOFF_S
-    print(f"takeoff to {TAKEOFF_M:.0f} m (command to within {SETTLED_M} m): ours {flight.takeoff_s:.1f} s, PX4 SIH {lo:.0f}-{hi:.0f} s")
+    print(
+        f"takeoff to {TAKEOFF_M:.0f} m (command to within {SETTLED_M} m): ours {flight.takeoff_s:.1f} s, PX4 SIH {lo:.0f}-{hi:.0f} s"
+    )
     failed = sum(not c.ok for c in checks)
     print(f"{len(checks) - failed} of {len(checks)} figures within tolerance")
     return 0 if failed == 0 else 1

@@ -1,7 +1,12 @@
 """PX4's multicopter position controller (mc_pos_control), one instance per simulated vehicle.
 
-position P -> velocity PID -> acceleration -> thrust vector (tilt-limited) -> attitude and
-collective thrust. The attitude, rate and motor loops run inside JSBSim at the physics rate
+The structure of PX4 v1.16's PositionControl: position P with velocity feed-forward ->
+velocity PID with the D term on the (low-passed) velocity derivative -> acceleration ->
+thrust vector (tilt-limited, vertical acceleration decoupled from the tilt, scaled by the
+hover thrust) -> vertical priority with a horizontal thrust margin -> attitude and
+collective thrust. Anti-windup as PX4's: vertically no integration into a saturated
+collective; horizontally a tracking anti-windup (gain 2 / kp) that unwinds the integrator by
+what the limits cut off. The attitude, rate and motor loops run inside JSBSim at the physics rate
 (`jsbsim/aircraft/quadrotor/quadrotor.xml`); this outer part runs once per tick. It is
 plain float arithmetic on purpose: a numpy version over the whole fleet cost 270 us per
 tick for one vehicle (array overhead on 3-vectors) against about 15 us here, and still
@@ -53,10 +58,12 @@ def _wrap(a: float) -> float:
 
 
 class PositionControl:
-    """One vehicle's outer loops; the state is the velocity integrator."""
+    """One vehicle's outer loops after PX4 v1.16's PositionControl; the state is the velocity integrator
+    (an acceleration, m/s^2) and the low-passed velocity derivative the D term acts on."""
 
     def __init__(self) -> None:
         self.vel_int = [0.0, 0.0, 0.0]
+        self.vel_dot = [0.0, 0.0, 0.0]
 
     def step(
         self,
@@ -71,13 +78,51 @@ class PositionControl:
     ) -> AttitudeCommand:
         if target is None:  # disarmed: motors off, integrators cleared
             self.vel_int = [0.0, 0.0, 0.0]
+            self.vel_dot = [0.0, 0.0, 0.0]
             return MOTORS_OFF
-        # position P with velocity feed-forward; a velocity alone where no position is set
-        gains = (p.pos_gain_xy, p.pos_gain_xy, p.pos_gain_z)
-        vsp = [
-            k * (tp - x) + _or0(tv) if tp == tp else tv
-            for k, tp, tv, x in zip(gains, target.pos, target.vel, pos, strict=True)
+        vsp = self._velocity_setpoint(target, p, pos)
+        # D on the velocity derivative, low-passed at MPC_VELD_LP as PX4 does
+        rc = 1.0 / (2.0 * math.pi * p.vel_deriv_lp_hz) if p.vel_deriv_lp_hz > 0.0 else 0.0
+        alpha = dt / (dt + rc) if dt + rc > 0.0 else 1.0
+        self.vel_dot = [d + alpha * (a - d) for d, a in zip(self.vel_dot, acc, strict=True)]
+        self.vel_int[2] = _clip(self.vel_int[2], -GRAVITY, GRAVITY)
+        kp = (p.vel_p_xy, p.vel_p_xy, p.vel_p_z)
+        ki = (p.vel_i_xy, p.vel_i_xy, p.vel_i_z)
+        kd = (p.vel_d_xy, p.vel_d_xy, p.vel_d_z)
+        err = [s - v if s == s else 0.0 for s, v in zip(vsp, vel, strict=True)]
+        acc_sp = [
+            (kp[i] * err[i] + self.vel_int[i] - kd[i] * self.vel_dot[i] if vsp[i] == vsp[i] else 0.0)
+            + _or0(target.acc[i])
+            for i in range(3)
         ]
+        thr_min = 0.0 if landed else p.thrust_min  # PX4 lets the thrust ramp up from zero on the ground
+        thr = _thrust(acc_sp, p, thr_min, p.tilt_max_takeoff if landed else p.tilt_max)
+
+        # vertical anti-windup: no integration further into a saturated collective
+        if (thr[2] <= thr_min and err[2] <= 0.0) or (thr[2] >= p.thrust_max and err[2] >= 0.0):
+            err[2] = 0.0
+        # vertical thrust first, keeping MPC_THR_XY_MARG for horizontal control
+        xy = math.hypot(thr[0], thr[1])
+        z_max_sq = p.thrust_max**2 - min(xy, p.thrust_xy_margin) ** 2
+        thr[2] = min(thr[2], math.sqrt(max(z_max_sq, 0.0)))
+        thr[0], thr[1] = _limit_xy(thr[0], thr[1], math.sqrt(max(p.thrust_max**2 - thr[2] ** 2, 0.0)))
+        # horizontal tracking anti-windup: the acceleration the limits let through unwinds the integrator
+        produced = (thr[0] * GRAVITY / p.hover_thrust, thr[1] * GRAVITY / p.hover_thrust)
+        wanted = (acc_sp[0], acc_sp[1])
+        limited = produced if math.hypot(*wanted) > math.hypot(*produced) else wanted
+        arw = 2.0 / p.vel_p_xy
+        err[0] -= arw * (wanted[0] - limited[0])
+        err[1] -= arw * (wanted[1] - limited[1])
+        if not landed:
+            self.vel_int = [vi + e * k * dt for vi, e, k in zip(self.vel_int, err, ki, strict=True)]
+        return _attitude(thr, target, p, yaw)
+
+    @staticmethod
+    def _velocity_setpoint(target: Target, p: Params, pos: Sequence[float]) -> list[float]:
+        """Position P plus the velocity feed-forward; horizontally the position's share is kept first."""
+        gains = (p.pos_gain_xy, p.pos_gain_xy, p.pos_gain_z)
+        from_pos = [k * (tp - x) if tp == tp else 0.0 for k, tp, x in zip(gains, target.pos, pos, strict=True)]
+        vsp = [fp + _or0(tv) if tp == tp else tv for fp, tp, tv in zip(from_pos, target.pos, target.vel, strict=True)]
         vmax_xy = (
             min(p.max_speed_xy, target.max_speed_xy) if target.max_speed_xy == target.max_speed_xy else p.max_speed_xy
         )
@@ -85,43 +130,60 @@ class PositionControl:
             min(p.max_speed_up, target.max_speed_up) if target.max_speed_up == target.max_speed_up else p.max_speed_up
         )
         if vsp[0] == vsp[0] and vsp[1] == vsp[1]:
-            vsp[0], vsp[1] = _limit_xy(vsp[0], vsp[1], vmax_xy)
+            vsp[0], vsp[1] = _constrain_xy(
+                (from_pos[0], from_pos[1]), (vsp[0] - from_pos[0], vsp[1] - from_pos[1]), vmax_xy
+            )
         if vsp[2] == vsp[2]:
-            vsp[2] = _clip(vsp[2], -p.max_speed_down, vmax_up)
+            vsp[2] = _clip(vsp[2], -p.max_speed_down, vmax_up) if vmax_up >= -p.max_speed_down else vmax_up
+        return vsp
 
-        # velocity PID, D on the measured acceleration (PX4 differentiates the estimate)
-        kp, ki, kd = (
-            (p.vel_p_xy, p.vel_p_xy, p.vel_p_z),
-            (p.vel_i_xy, p.vel_i_xy, p.vel_i_z),
-            (p.vel_d_xy, p.vel_d_xy, p.vel_d_z),
-        )
-        err = [s - v if s == s else 0.0 for s, v in zip(vsp, vel, strict=True)]
-        a = [
-            (kp[i] * err[i] + ki[i] * self.vel_int[i] - kd[i] * acc[i] if vsp[i] == vsp[i] else 0.0)
-            + _or0(target.acc[i])
-            for i in range(3)
-        ]
-        ax, ay = _limit_xy(a[0], a[1], p.max_accel_xy)
-        az = _clip(a[2], -p.max_accel_down, p.max_accel_up)
 
-        # thrust vector: specific force, tilt-limited, collective scaled by the hover thrust
-        fz = max(az + GRAVITY, 0.1 * GRAVITY)
-        fx, fy = _limit_xy(ax, ay, fz * math.tan(p.tilt_max))
-        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
-        raw = p.hover_thrust * norm / GRAVITY
-        thrust = _clip(raw, p.thrust_min, p.thrust_max)
+def _constrain_xy(first: tuple[float, float], second: tuple[float, float], limit: float) -> tuple[float, float]:
+    """first + second limited to `limit`, taking from `second` first (PX4's ControlMath::constrainXY)."""
+    total = (first[0] + second[0], first[1] + second[1])
+    if math.hypot(*total) <= limit:
+        return total
+    n1 = math.hypot(*first)
+    if n1 >= limit:
+        return _limit_xy(first[0], first[1], limit)
+    n2 = math.hypot(*second)
+    if n2 == 0.0:
+        return first
+    # the largest s in [0, 1] with |first + s * second| = limit
+    u = (second[0] / n2, second[1] / n2)
+    b = first[0] * u[0] + first[1] * u[1]
+    s = -b + math.sqrt(max(b * b - (n1 * n1 - limit * limit), 0.0))
+    return first[0] + s * u[0], first[1] + s * u[1]
 
-        # anti-windup: integrate only in flight and while the thrust is not saturated
-        if not landed and thrust == raw:
-            self.vel_int = [vi + e * dt for vi, e in zip(self.vel_int, err, strict=True)]
 
-        # attitude from the thrust direction and the heading (ENU force -> NED roll / pitch)
-        c, s = math.cos(yaw), math.sin(yaw)
-        fwd, right = fy * c + fx * s, -fy * s + fx * c
-        roll = math.asin(_clip(right / norm, -1.0, 1.0))
-        pitch = math.atan2(-fwd, fz)
-        if target.yaw == target.yaw:
-            rate = _clip(p.yaw_gain * _wrap(target.yaw - yaw), -p.max_yaw_rate, p.max_yaw_rate)
-        else:
-            rate = _or0(target.yaw_rate)
-        return AttitudeCommand(roll, pitch, rate, thrust)
+def _thrust(acc_sp: Sequence[float], p: Params, thr_min: float, tilt_max: float) -> list[float]:
+    """The thrust vector (ENU, 0..1 of the rotors' maximum) for an acceleration setpoint: its direction from the
+    horizontal acceleration against gravity (vertical decoupled, MPC_ACC_DECOUPLE 1), tilt-limited; its
+    vertical part from the vertical acceleration scaled by the hover thrust."""
+    bx, by, bz = acc_sp[0], acc_sp[1], GRAVITY
+    tilt = math.atan2(math.hypot(bx, by), bz)
+    if tilt > tilt_max:
+        scale = math.tan(tilt_max) * bz / math.hypot(bx, by)
+        bx, by = bx * scale, by * scale
+    n = math.sqrt(bx * bx + by * by + bz * bz)
+    bx, by, bz = bx / n, by / n, bz / n
+    up = acc_sp[2] * p.hover_thrust / GRAVITY + p.hover_thrust
+    collective = max(up / bz, thr_min)
+    return [bx * collective, by * collective, bz * collective]
+
+
+def _attitude(thr: Sequence[float], target: Target, p: Params, yaw: float) -> AttitudeCommand:
+    """Roll and pitch that point the thrust along `thr` at this heading (ENU force -> NED angles)."""
+    fx, fy, fz = thr
+    norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+    if norm < 1e-9:
+        return AttitudeCommand(0.0, 0.0, 0.0, 0.0)
+    c, s = math.cos(yaw), math.sin(yaw)
+    fwd, right = fy * c + fx * s, -fy * s + fx * c
+    roll = math.asin(_clip(right / norm, -1.0, 1.0))
+    pitch = math.atan2(-fwd, fz)
+    if target.yaw == target.yaw:
+        rate = _clip(p.yaw_gain * _wrap(target.yaw - yaw), -p.max_yaw_rate, p.max_yaw_rate)
+    else:
+        rate = _or0(target.yaw_rate)
+    return AttitudeCommand(roll, pitch, rate, _clip(norm, 0.0, p.thrust_max))
