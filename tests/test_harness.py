@@ -11,7 +11,7 @@ from companion.control.erc import ErcController
 from companion.geometry import polygon_edges, ray_distances
 from companion.scenario import ObstacleSpec, load_scenario
 from sim_bridge.eval import harness
-from sim_bridge.eval.harness import fly, fly_many, plant_step
+from sim_bridge.eval.harness import PLANT_RESPONSE, Plant, PointMasses, fly, fly_many, plant_step
 from sim_bridge.eval.loop import cast_rays
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
@@ -35,18 +35,24 @@ def test_vectorised_lidar_matches_the_geometry_module():
     assert np.isfinite(got).any() and np.isinf(got).any()
 
 
-def test_plant_tracks_first_order_and_bounds_the_acceleration():
-    pos, vel = np.zeros((2, 3)), np.zeros((2, 3))
-    cmd = np.array([[0.5, 0.0, 0.0], [5.0, 0.0, 0.0]])  # a gentle step and one the bound clips
-    h, tau, a_max = 0.002, 0.3, 3.0
-    for _ in range(int(round(tau / h))):
-        prev = vel
-        pos, vel = plant_step(pos, vel, cmd, h, tau, a_max, 4.0)
-        assert np.all(np.linalg.norm(vel - prev, axis=1) <= a_max * h + 1e-12)
-    assert vel[0, 0] == pytest.approx(0.5 * (1.0 - np.exp(-1.0)), abs=2e-3)  # 63 % after one tau
-    assert vel[1, 0] == pytest.approx(a_max * tau, abs=1e-9)  # saturated all the way
-    ideal_p, ideal_v = plant_step(np.zeros((2, 3)), np.zeros((2, 3)), cmd, 0.1, 0.0, a_max, 4.0)
-    assert np.array_equal(ideal_v, cmd) and np.allclose(ideal_p, 0.1 * cmd)
+def test_plant_follows_the_identified_px4_response_and_bounds_the_acceleration():
+    """The lagged plant is companion.control.response's model: its 0.15 s delay, then the closed loop's
+    exact step response (expm), within the explicit integration's error; a large step is clipped."""
+    plant = PointMasses(np.zeros((2, 3)), 0.1, PLANT_RESPONSE, 3.0, 4.0, 50, 0)
+    plant.setpoints([np.array([0.5, 0.0, 0.0]), np.array([5.0, 0.0, 0.0])], 0.0)
+    vs = []
+    for k in range(30):  # 3 s
+        prev = plant.state.vel.copy()
+        plant.run_until(0.1 * (k + 1))
+        vs.append(plant.state.vel[0, 0])
+        assert np.all(np.linalg.norm(plant.state.vel - prev, axis=1) <= 3.0 * 0.1 + 1e-9)
+    ad, bd = PLANT_RESPONSE.discrete(3.0 - PLANT_RESPONSE.delay)
+    assert vs[-1] == pytest.approx((bd * 0.5)[1], abs=5e-3)
+    assert vs[0] < 0.5 * (1 - np.exp(-0.1 / 0.3))  # slower than the old 0.3 s lag, the delay first
+    ideal = plant_step(
+        Plant(np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3))), np.ones((1, 3)), 0.1, None, 3.0, 4.0
+    )
+    assert np.array_equal(ideal.vel, np.ones((1, 3))) and np.allclose(ideal.pos, 0.1)
 
 
 def test_erc_in_the_open_reaches_the_goal_and_the_metrics_agree_with_the_track(open_flight):
@@ -113,7 +119,7 @@ def test_neighbours_are_seen_delay_ticks_late(monkeypatch, delay):
 
 @pytest.mark.parametrize("delay", [0, 2])
 def test_commands_take_effect_delay_ticks_late(delay):
-    f = fly(OPEN, "erc", seed=1, tau=0.0, command_delay=delay, time_limit=3.0)  # ideal plant: v = command
+    f = fly(OPEN, "erc", seed=1, response=None, command_delay=delay, time_limit=3.0)  # ideal plant: v = command
     assert np.all(f.velocities[: delay + 1] == 0.0)
     assert np.array_equal(f.velocities[delay + 1 :], f.commands[: len(f.t) - delay - 1])
 
@@ -167,9 +173,9 @@ def test_a_blocked_swarm_ends_as_stalled_and_a_free_one_at_the_goal(open_flight)
     assert open_flight.ended == "goal" and open_flight.done
     wall = ObstacleSpec(polygon=[(-4.0, -5.0), (-3.0, -5.0), (-3.0, 10.0), (-4.0, 10.0)])  # across the whole way
     blocked = OPEN.with_drones(3).model_copy(update={"obstacles": [wall]})
-    f = fly(blocked, "erc", seed=1, tau=0.0, stall_window_s=3.0, time_limit=40.0)
+    f = fly(blocked, "erc", seed=1, response=None, stall_window_s=3.0, time_limit=40.0)
     assert f.ended == "stalled" and not f.done
     assert f.t[-1] < 10.0  # at the wall after about 3 s, then one window
     rear = f.positions[..., 0].min(axis=1)
     assert rear[-1] - rear[-31] < 0.5 and rear[-1] > -6.0  # it did fly up to the wall first
-    assert fly(blocked, "erc", seed=1, tau=0.0, stall_window_s=None, time_limit=5.0).ended == "time limit"
+    assert fly(blocked, "erc", seed=1, response=None, stall_window_s=None, time_limit=5.0).ended == "time limit"

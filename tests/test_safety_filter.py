@@ -12,7 +12,7 @@ from companion.flight.settings import SafetySection
 from companion.geometry import polygon_edges, ray_distances
 from companion.safety.filter import SafetyEnvelope, SafetyFilter
 from companion.scenario import load_scenario
-from sim_bridge.eval.harness import PLANT_MAX_ACCEL_XY, PLANT_MAX_ACCEL_Z, PLANT_TAU, fly, plant_step
+from sim_bridge.eval.harness import PLANT_MAX_ACCEL_XY, PLANT_MAX_ACCEL_Z, PLANT_RESPONSE, Plant, fly, plant_step
 
 ENV = SafetyEnvelope()
 DT, SUB = 0.1, 10
@@ -24,13 +24,15 @@ def _loop(pos, commands, seconds, observe, env=ENV, silent=()):
     """Fly N drones each commanding `commands[i]` through the filter; returns the (T, N, 3) positions."""
     guard = SafetyFilter(env)
     pos, vel = np.array(pos, dtype=float), np.zeros((len(pos), 3))
+    state = Plant(pos, vel, np.zeros_like(pos))
     track = [pos.copy()]
     for k in range(int(seconds / DT)):
         cmds = np.array(
             [guard.apply(observe(k * DT, i, pos, vel), commands[i], silent).velocity for i in range(len(pos))]
         )
         for _ in range(SUB):
-            pos, vel = plant_step(pos, vel, cmds, DT / SUB, PLANT_TAU, PLANT_MAX_ACCEL_XY, PLANT_MAX_ACCEL_Z)
+            state = plant_step(state, cmds, DT / SUB, PLANT_RESPONSE, PLANT_MAX_ACCEL_XY, PLANT_MAX_ACCEL_Z)
+            pos, vel = state.pos, state.vel
             track.append(pos.copy())
     return np.array(track)
 
@@ -81,6 +83,7 @@ def test_a_neighbour_handed_to_its_autopilot_ahead_is_not_counted_on_to_make_roo
     def fly(trusted: bool) -> float:
         guard = SafetyFilter(ENV)
         pos, vel = np.array([[0.0, 0.0, 5.0], [0.8, 0.0, 5.0]]), np.array([[1.0, 0, 0], [1.0, 0, 0]])
+        state = Plant(pos, vel, PLANT_RESPONSE.cruise_integrator(vel) * np.array([1.0, 1.0, 0.0]))
         heard = None
         gaps = []
         for k in range(40):
@@ -93,7 +96,8 @@ def test_a_neighbour_handed_to_its_autopilot_ahead_is_not_counted_on_to_make_roo
                                    cooperative=trusted or not held)  # fmt: skip
             cmds = np.array([cmd0, np.zeros(3) if held else np.array([1.0, 0, 0])])  # the hold brakes drone 1
             for _ in range(SUB):
-                pos, vel = plant_step(pos, vel, cmds, DT / SUB, PLANT_TAU, PLANT_MAX_ACCEL_XY, PLANT_MAX_ACCEL_Z)
+                state = plant_step(state, cmds, DT / SUB, PLANT_RESPONSE, PLANT_MAX_ACCEL_XY, PLANT_MAX_ACCEL_Z)
+                pos, vel = state.pos, state.vel
                 gaps.append(float(np.linalg.norm(pos[1] - pos[0])))
         return min(gaps)
 

@@ -10,8 +10,9 @@ only by the plant and the transport. `--drones` flies every scenario at each siz
 (`Scenario.with_drones`).
 
 Plants (`PLANTS`, each a function (scenario, controller, seed, time_limit, name) ->
-`LoggedFlight`): "ideal" is the harness' double integrator with tau = 0 (velocity =
-command), "lagged" its first-order lag (`harness.PLANT_TAU`, bounded acceleration),
+`LoggedFlight`): "ideal" is the harness' point mass with velocity = command, "lagged" the same
+flown by PX4's identified velocity response (`harness.PLANT_RESPONSE`, with its delay,
+bounded acceleration),
 "jsbsim" the simulator's own vehicles in lockstep (`sim_bridge.eval.jsbsim_plant`). Each
 ends at the goal, stalled (`harness.StallWatch`) or at the time limit.
 
@@ -41,9 +42,10 @@ from pathlib import Path
 import numpy as np
 
 from companion.control.registry import make_controller
+from companion.control.response import VelocityResponse
 from companion.errors import UserError
 from companion.scenario import Scenario, load_scenario
-from sim_bridge.eval.harness import PLANT_TAU, _single_thread, fly, setups_for
+from sim_bridge.eval.harness import PLANT_RESPONSE, _single_thread, fly, setups_for
 from sim_bridge.eval.logged import LoggedFlight, flight_name, save_flight
 from sim_bridge.scoring.series import flight_series
 
@@ -143,9 +145,9 @@ class FlightRow:
         }
 
 
-def _point_mass(tau: float) -> Callable[..., LoggedFlight]:
+def _point_mass(response: VelocityResponse | None) -> Callable[..., LoggedFlight]:
     def plant(scenario: Scenario, controller: str, seed: int, time_limit: float | None, name: str) -> LoggedFlight:
-        f = fly(scenario, controller, seed=seed, tau=tau, time_limit=time_limit)
+        f = fly(scenario, controller, seed=seed, response=response, time_limit=time_limit)
         dt = float(f.t[1] - f.t[0]) if len(f.t) > 1 else 0.1
         return LoggedFlight(f.scenario, controller, name, f.track, f.traces, dt, f.ended)
 
@@ -160,8 +162,8 @@ def _jsbsim(scenario: Scenario, controller: str, seed: int, time_limit: float | 
 
 # name -> flight function (scenario, controller, seed, time_limit, name) -> LoggedFlight
 PLANTS: dict[str, Callable[..., LoggedFlight]] = {
-    "ideal": _point_mass(0.0),
-    "lagged": _point_mass(PLANT_TAU),
+    "ideal": _point_mass(None),
+    "lagged": _point_mass(PLANT_RESPONSE),
     "jsbsim": _jsbsim,
 }
 

@@ -5,11 +5,11 @@ by registry name, its fallbacks, failsafes, safety filter, command bounds), driv
 evaluation loop (`sim_bridge.eval.loop`), and the same scoring (`sim_bridge.scoring.metrics.score`)
 as the multi-process SIL, at a fraction of its cost.
 
-- Plant: per drone a double integrator whose velocity tracks the commanded velocity
-  first-order (time constant `tau`, horizontal / vertical acceleration bounded: roughly
-  what the simulator's JSBSim vehicle under its PX4-like velocity loop does), integrated in
-  `substeps` per control period; `tau = 0` is the ideal plant (velocity = command at once,
-  no acceleration bound). The drones start in the air, in the mission; a drone its core
+- Plant: per drone a point mass flown by the identified response of PX4's velocity loop
+  (`companion.control.response`: PX4 v1.16's PID gains against SIH's linear drag, the
+  integrator state per axis, its delay; the vertical axis with MPC_Z_VEL_*_ACC), horizontal /
+  vertical acceleration bounded, integrated in `substeps` per control period; `response =
+  None` is the ideal plant (velocity = command at once, no acceleration bound). The drones start in the air, in the mission; a drone its core
   hands to the autopilot (a failsafe, the goal's hold) brakes to a hover.
 - Control at 1/dt (10 Hz), as `sim_bridge.eval.loop` describes; commands can take effect
   `command_delay` ticks late.
@@ -39,6 +39,7 @@ import numpy as np
 
 from companion.control.references import swarm_references
 from companion.control.registry import make_controller
+from companion.control.response import PX4_DEFAULT, VelocityResponse
 from companion.control.types import ControllerSetup, controller_setup
 from companion.flight.core import Answer, FlightCore
 from companion.flight.lifecycle import Phase, Want
@@ -57,7 +58,8 @@ from sim_bridge.scoring.metrics import (
 )
 from sim_bridge.scoring.truth import TruthTrack
 
-PLANT_TAU = 0.3  # s, velocity tracking time constant of the lagged plant
+PLANT_RESPONSE = PX4_DEFAULT  # the lagged plant's horizontal axes
+PLANT_RESPONSE_Z = VelocityResponse(kp=4.0, ki=2.0, kd=0.0)  # MPC_Z_VEL_P_ACC / _I_ / _D_ on SIH's drag
 PLANT_MAX_ACCEL_XY = 3.0  # m/s^2
 PLANT_MAX_ACCEL_Z = 4.0
 
@@ -195,23 +197,43 @@ def eval_settings(scenario: Scenario, setup: ControllerSetup, safety: SafetySect
     return flight_settings(setup, scenario.mission.goal_line, FlightSection(autostart=True), safety or SafetySection())
 
 
+@dataclass
+class Plant:
+    """The point masses' state: (N, 3) position, velocity and the velocity loop's integrator (m/s^2)."""
+
+    pos: np.ndarray
+    vel: np.ndarray
+    integ: np.ndarray
+
+
 class PointMasses:
-    """The harness' plant: N double integrators (see the module docstring) with an autopilot each that flies
+    """The harness' plant: N point masses (see the module docstring) with an autopilot each that flies
     offboard setpoints and, in any other mode (a failsafe's hold or land, the goal's hold), brakes to a hover."""
 
-    def __init__(self, start: np.ndarray, dt: float, tau: float, a_xy: float, a_z: float, substeps: int, delay: int):
+    def __init__(
+        self,
+        start: np.ndarray,
+        dt: float,
+        response: VelocityResponse | None,
+        a_xy: float,
+        a_z: float,
+        substeps: int,
+        delay: int,
+    ):
         n = len(start)
-        self.pos, self.vel = start.astype(float), np.zeros((n, 3))
+        self.state = Plant(start.astype(float), np.zeros((n, 3)), np.zeros((n, 3)))
         self.modes = [FlightMode.OFFBOARD] * n
         self.h, self.substeps = dt / substeps, substeps
-        self.tau, self.a_xy, self.a_z, self.delay = tau, a_xy, a_z, delay
+        self.response, self.a_xy, self.a_z, self.delay = response, a_xy, a_z, delay
+        lag = 0 if response is None else int(round(response.delay / self.h))
+        self._lag: deque[np.ndarray] = deque([np.zeros((n, 3))] * lag)  # the autopilot's delay, in substeps
         self._pending: deque[np.ndarray] = deque()
         self._applied = np.zeros((n, 3))
-        self.samples_p, self.samples_v = [self.pos.copy()], [self.vel.copy()]
+        self.samples_p, self.samples_v = [self.state.pos.copy()], [self.state.vel.copy()]
 
     def vehicle(self, i: int, now: float) -> VehicleState:
         mode = self.modes[i]
-        return VehicleState(now, mode, mode.value, True, True, self.pos[i].copy(), self.vel[i].copy())
+        return VehicleState(now, mode, mode.value, True, True, self.state.pos[i].copy(), self.state.vel[i].copy())
 
     def carry_out(self, i: int, want: Want, now: float) -> Answer:
         if want.kind == "set_mode" and want.mode is not None:
@@ -232,9 +254,11 @@ class PointMasses:
 
     def run_until(self, t: float) -> None:
         for _ in range(self.substeps):
-            self.pos, self.vel = plant_step(self.pos, self.vel, self._applied, self.h, self.tau, self.a_xy, self.a_z)
-            self.samples_p.append(self.pos)
-            self.samples_v.append(self.vel)
+            self._lag.append(self._applied)
+            cmd = self._lag.popleft()
+            self.state = plant_step(self.state, cmd, self.h, self.response, self.a_xy, self.a_z)
+            self.samples_p.append(self.state.pos)
+            self.samples_v.append(self.state.vel)
 
 
 def fly(
@@ -244,7 +268,7 @@ def fly(
     *,
     seed: int | None = None,
     dt: float = 0.1,
-    tau: float = PLANT_TAU,
+    response: VelocityResponse | None = PLANT_RESPONSE,
     max_accel: float = PLANT_MAX_ACCEL_XY,
     max_accel_z: float = PLANT_MAX_ACCEL_Z,
     substeps: int = 5,
@@ -271,7 +295,7 @@ def fly(
     ]
     n = len(cores)
     start = np.column_stack([scenario.start_positions(), np.full(n, scenario.mission.altitude)])
-    plant = PointMasses(start, dt, tau, max_accel, max_accel_z, substeps, command_delay)
+    plant = PointMasses(start, dt, response, max_accel, max_accel_z, substeps, command_delay)
     run = fly_loop(
         scenario,
         cores,
@@ -298,17 +322,22 @@ def fly(
 
 
 def plant_step(
-    pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, h: float, tau: float, a_xy: float, a_z: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 3) positions and velocities after h s tracking `cmd` (constant acceleration over h)."""
-    if tau <= 0.0:
-        return pos + cmd * h, cmd.copy()
-    acc = (cmd - vel) / tau
+    state: Plant, cmd: np.ndarray, h: float, response: VelocityResponse | None, a_xy: float, a_z: float
+) -> Plant:
+    """The point masses h s later, their autopilots flying `cmd` (constant acceleration over h); no response:
+    velocity = command."""
+    if response is None:
+        return Plant(state.pos + cmd * h, cmd.copy(), state.integ)
+    acc, integ = np.empty_like(cmd), np.empty_like(cmd)
+    for axes, r in ((slice(0, 2), response), (slice(2, 3), PLANT_RESPONSE_Z)):
+        err = cmd[:, axes] - state.vel[:, axes]
+        acc[:, axes] = (r.kp * err + state.integ[:, axes] - r.drag * state.vel[:, axes]) / (1.0 + r.kd)
+        integ[:, axes] = state.integ[:, axes] + r.ki * err * h
     norm = np.hypot(acc[:, 0], acc[:, 1])
     scale = np.where(norm > a_xy, a_xy / np.maximum(norm, 1e-12), 1.0)
     acc[:, :2] *= scale[:, None]
     acc[:, 2] = np.clip(acc[:, 2], -a_z, a_z)
-    return pos + vel * h + 0.5 * acc * h * h, vel + acc * h
+    return Plant(state.pos + state.vel * h + 0.5 * acc * h * h, state.vel + acc * h, integ)
 
 
 def _fly_job(job: tuple[Scenario, str, dict | None, int, dict]) -> Flight:

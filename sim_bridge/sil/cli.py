@@ -85,7 +85,7 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     ev.add_argument(
         "--plant",
         default="lagged",
-        help="ideal (velocity = command), lagged (default: tau 0.3 s) or jsbsim (the simulator's vehicles)",
+        help="ideal (velocity = command), lagged (default: PX4's identified velocity response) or jsbsim (the simulator's vehicles)",
     )
     ev.add_argument("--out", type=Path, default=None, help="output directory (default runs/eval-<time>)")
     ev.add_argument("--workers", type=int, default=None, help="processes (default: min(2, cpus))")

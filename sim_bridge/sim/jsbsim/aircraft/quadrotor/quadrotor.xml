@@ -250,5 +250,6 @@
   <aerodynamics>
     <!-- none: SIH's drag is linear (external_reactions above) -->
     <axis name="DRAG"><function><value>0</value></function></axis>
+    <axis name="ROLL"><function><value>0</value></function></axis>  <!-- no aerodynamic moments -->
   </aerodynamics>
 </fdm_config>
