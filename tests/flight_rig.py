@@ -12,6 +12,7 @@ from sim_bridge.sim.simulator import TICK_S
 from sim_bridge.sim.vehicle import Result, Vehicle
 
 GEO = GeoOrigin(47.397742, 8.545594, 488.0)
+TAKEOFF_MAX_S = 16.0  # PX4 SIH settles at 5 m within 9-16 s of MAV_CMD_NAV_TAKEOFF (../shared/px4-sih/README.md)
 
 
 class Rig:
@@ -42,11 +43,14 @@ class Rig:
         return self.t
 
     def airborne(self, z: float = 3.0) -> None:
-        """Arm, take off to z and settle in Hold."""
+        """Arm, take off to z and settle in Hold (PX4's spool-up and takeoff ramp first: as PX4 SIH, at most
+        TAKEOFF_MAX_S)."""
         assert self.v.arm(self.t) == Result.ACCEPTED
         assert self.v.takeoff(self.t, z) == Result.ACCEPTED
-        self.run(9.0)
-        assert self.v.mode == "hold" and abs(self.v.pos[2] - z) < 0.15, (self.v.mode, self.v.pos)
+        end = self.t + TAKEOFF_MAX_S
+        while not (self.v.mode == "hold" and abs(self.v.pos[2] - z) < 0.15 and abs(self.v.vel[2]) < 0.1):
+            assert self.t < end, (self.v.mode, self.v.pos)
+            self.run(TICK_S)
 
     def offboard(self) -> None:
         """Stream zero velocity long enough for PX4's admission, then switch to Offboard."""

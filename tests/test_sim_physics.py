@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from companion.control.response import PX4_DEFAULT
 from companion.scenario import SCENARIO_DIR, load_scenario
 from companion.settings import parse_model
 from sim_bridge.sim.fleet import Wind
@@ -15,7 +16,9 @@ from sim_bridge.sim.vehicle import Result
 from tests.flight_rig import Rig
 
 
-def test_velocity_step_response_rises_fast_without_much_overshoot():
+def test_velocity_step_follows_px4s_identified_response():
+    """A 1 m/s step answered as PX4 SIH answers it: companion.control.response's model (fitted to PX4 SIH's
+    recordings within 0.069 m/s rms) predicts the simulated vehicle's speed within that much."""
     rig = Rig()
     rig.airborne(3.0)
     rig.offboard()
@@ -23,9 +26,9 @@ def test_velocity_step_response_rises_fast_without_much_overshoot():
     start = rig.t
     rig.run(5.0, (0.0, 1.0, 0.0), each=lambda t: trace.append((t - start, rig.v.vel[1])))
     t, north = np.array(trace).T
-    assert t[np.argmax(north >= 0.9)] <= 1.5  # 90 % of 1 m/s within 1.5 s
-    assert north.max() < 1.2  # overshoot under 20 %
-    assert north[0] < 0.2  # and it does not teleport: the first tick is still slow
+    model = np.array([PX4_DEFAULT.discrete(s - PX4_DEFAULT.delay)[1][1] if s > PX4_DEFAULT.delay else 0.0 for s in t])
+    assert np.sqrt(np.mean((north - model) ** 2)) < 0.069
+    assert north[0] < 0.2 and north.max() < 1.0  # it does not teleport, and the integrator is slow: no overshoot
 
 
 def test_hover_holds_altitude_and_tilt_follows_acceleration():
@@ -54,11 +57,12 @@ def test_one_motor_off_loses_control_and_falls():
 def test_steady_wind_pushes_but_hold_keeps_position():
     rig = Rig(wind=Wind.from_heading(3.0, 270.0))  # 3 m/s from the west
     rig.airborne(5.0)
-    anchor = rig.v.pos.copy()
+    anchor = rig.v.target().pos  # hold's position (the takeoff's): the wind has pushed it off already
     off: list[float] = []
     roll: list[float] = []
     rig.run(20.0, each=lambda _t: (off.append(np.linalg.norm(rig.v.pos - anchor)), roll.append(rig.v.attitude()[0])))
-    assert max(off) < 0.5
+    assert 0.1 < max(off) < 1.0  # SIH's drag: 3 N on 1 kg, until the slow velocity integrator takes it
+    assert max(off[-50:]) < 0.15  # then hold is back at its position
     assert np.mean(roll[-50:]) < -math.radians(1)  # leaning west, into the wind (facing north: roll left)
 
 
@@ -135,4 +139,5 @@ def test_offboard_position_and_acceleration_setpoints_are_flown():
     for _ in range(round(1.0 / TICK_S / 2)):  # then acceleration alone: 1 m/s^2 east, open loop
         rig.v.offboard_setpoint(rig.t, Target(acc=np.array([1.0, 0.0, 0.0])))
         rig.run(2 * TICK_S)
-    assert 0.7 < rig.v.vel[0] < 1.3 and abs(rig.v.vel[1]) < 0.2
+    drag = 1.0  # SIH_KDV / SIH_MASS, 1/s: after 1 s of 1 m/s^2 against it, 1 - e^-1 m/s
+    assert abs(rig.v.vel[0] - (1.0 - math.exp(-drag))) < 0.15 and abs(rig.v.vel[1]) < 0.2

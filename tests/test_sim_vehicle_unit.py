@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from companion.control.response import PX4_DEFAULT
 from sim_bridge.sim.lidar import Lidar
 from sim_bridge.sim.simulator import TICK_S
 from sim_bridge.sim.vehicle import LandedState, Result, Vehicle
@@ -27,9 +28,13 @@ def test_takeoff_default_height_and_landed_states():
     v.arm(rig.t)
     assert v.takeoff(rig.t, math.nan) == Result.ACCEPTED
     assert v.landed_state == LandedState.TAKEOFF
-    rig.run(1.0)
-    assert 0.5 < v.pos[2] < 1.6  # climbing at MPC_TKO_SPEED (1.5 m/s) after spool-up
-    rig.run(7.0)
+    rig.run(v.params.spoolup_s)
+    assert abs(v.pos[2]) < 0.01  # PX4 spools the motors up first (COM_SPOOLUP_TIME)
+    climb: list[float] = []
+    rig.run(v.params.takeoff_ramp_s, each=lambda _t: climb.append(v.vel[2]))
+    assert v.pos[2] > 0.02 and v.vel[2] > 0.3 and climb[0] < 0.05  # lifting off in the ramp (MPC_TKO_RAMP_T)
+    rig.run(6.0, each=lambda _t: climb.append(v.vel[2]))
+    assert max(climb) <= v.params.takeoff_speed + 0.05  # at most MPC_TKO_SPEED
     assert v.mode == "hold" and abs(v.pos[2] - 2.5) < 0.12 and v.landed_state == LandedState.IN_AIR
 
 
@@ -57,7 +62,8 @@ def test_offboard_admission_follow_and_loss_failsafe():
     rig.run(0.1, (0.0, 0.0, 0.0))
     assert v.set_mode("offboard", rig.t) == Result.ACCEPTED  # one recent setpoint suffices (PX4 OffboardChecks)
     rig.run(6.0, (1.0, 0.5, 0.0), yaw=math.radians(60))
-    assert np.allclose(v.vel, (1.0, 0.5, 0.0), atol=0.05)  # the PI velocity loop settles in a few seconds
+    _, bd = PX4_DEFAULT.discrete(6.0 - PX4_DEFAULT.delay)  # PX4's identified velocity response after 6 s
+    assert np.allclose(v.vel, (bd[1], 0.5 * bd[1], 0.0), atol=0.05)
     assert heading_error(v.heading, math.radians(60)) < 0.03
     stop = rig.t - TICK_S  # the last setpoint went out on the previous tick at the latest
     while v.mode == "offboard":
@@ -106,6 +112,7 @@ def test_no_arming_in_a_landing_mode():
 def test_rtl_returns_to_home_and_lands():
     rig = airborne(3.0)
     v = rig.v
+    assert v.params.set("RTL_RETURN_ALT", 5.0) is None  # PX4 SIH's 30 m would take a minute
     rig.offboard()
     rig.run(4.0, (1.5, 1.5, 0.0))
     assert np.linalg.norm(v.pos[:2] - v.home[:2]) > 5.0
@@ -133,6 +140,8 @@ def test_gps_loss_in_flight_lands():
 def test_critical_battery_lands():
     rig = airborne(3.0)
     rig.v.params.battery_drain_s, rig.v.params.battery_min_pct = 12.0, 5.0  # PX4 SITL's SIM_BAT_DRAIN / _MIN_PCT
+    assert rig.v.params.battery_action == 3  # SITL's default: RTL at critical
+    assert rig.v.params.set("COM_LOW_BAT_ACT", 2) is None  # land
     rig.run(12.0)
     assert any(e.startswith("battery low") for e in rig.events)
     assert any(e.startswith("battery critical") for e in rig.events) and rig.v.mode == "land"

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import IntEnum
 
 from sim_bridge.sim.params import Params
 from sim_bridge.sim.setpoint import Target
@@ -57,13 +58,68 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+class TakeoffState(IntEnum):
+    DISARMED = 0
+    SPOOLUP = 1
+    READY = 2
+    RAMPUP = 3
+    FLIGHT = 4
+
+
+class Takeoff:
+    """PX4's takeoff handling (mc_pos_control's TakeoffHandling): the climb-rate limit of every mode.
+
+    Armed, the motors spool up for COM_SPOOLUP_TIME; until a setpoint asks to climb the limit is
+    -g / MPC_Z_VEL_P_ACC (a descent: no thrust, the vehicle stays on the ground); then it ramps over
+    MPC_TKO_RAMP_T to the mode's climb rate, the vehicle lifting off once it turns upward.
+    Landed again, it waits for the next takeoff."""
+
+    def __init__(self) -> None:
+        self.state = TakeoffState.DISARMED
+        self._armed_s = 0.0
+        self._progress = 0.0
+
+    def climb_limit(self, armed: bool, landed: bool, want: bool, desired: float, p: Params, dt: float) -> float:
+        low = -GRAVITY / p.vel_p_z
+        if not armed:
+            self.state, self._armed_s = TakeoffState.DISARMED, 0.0
+            return low
+        self._armed_s += dt
+        if self.state == TakeoffState.DISARMED:
+            self.state = TakeoffState.SPOOLUP
+        if self.state == TakeoffState.SPOOLUP and self._armed_s >= p.spoolup_s:
+            self.state = TakeoffState.READY
+        if self.state in (TakeoffState.SPOOLUP, TakeoffState.READY) and not landed:
+            self.state = TakeoffState.FLIGHT  # armed in the air: no takeoff to make
+        if self.state == TakeoffState.READY and want:
+            self.state, self._progress = TakeoffState.RAMPUP, 0.0
+        if self.state == TakeoffState.RAMPUP:
+            self._progress = 1.0 if p.takeoff_ramp_s <= dt else self._progress + dt / p.takeoff_ramp_s
+            if self._progress < 1.0:
+                return low + self._progress * (desired - low)
+            self.state = TakeoffState.FLIGHT
+        if self.state == TakeoffState.FLIGHT:
+            if landed and not want:
+                self.state = TakeoffState.READY
+            return desired
+        return low
+
+
+def _wants_takeoff(target: Target, pos: Sequence[float]) -> bool:
+    """PX4's takeoff trigger: a position setpoint 0.2 m above the vehicle or a climb faster than 0.3 m/s."""
+    return (target.pos[2] == target.pos[2] and target.pos[2] > pos[2] + 0.2) or (
+        target.vel[2] == target.vel[2] and target.vel[2] > 0.3
+    )
+
+
 class PositionControl:
     """One vehicle's outer loops after PX4 v1.16's PositionControl; the state is the velocity integrator
-    (an acceleration, m/s^2) and the low-passed velocity derivative the D term acts on."""
+    (an acceleration, m/s^2), the low-passed velocity derivative the D term acts on and the takeoff."""
 
     def __init__(self) -> None:
         self.vel_int = [0.0, 0.0, 0.0]
         self.vel_dot = [0.0, 0.0, 0.0]
+        self.takeoff = Takeoff()
 
     def step(
         self,
@@ -79,8 +135,16 @@ class PositionControl:
         if target is None:  # disarmed: motors off, integrators cleared
             self.vel_int = [0.0, 0.0, 0.0]
             self.vel_dot = [0.0, 0.0, 0.0]
+            self.takeoff.climb_limit(False, landed, False, 0.0, p, dt)
             return MOTORS_OFF
-        vsp = self._velocity_setpoint(target, p, pos)
+        desired = (
+            min(p.max_speed_up, target.max_speed_up) if target.max_speed_up == target.max_speed_up else p.max_speed_up
+        )
+        climb = self.takeoff.climb_limit(True, landed, _wants_takeoff(target, pos), desired, p, dt)
+        flying = self.takeoff.state == TakeoffState.FLIGHT
+        if self.takeoff.state < TakeoffState.RAMPUP:
+            self.vel_int = [0.0, 0.0, 0.0]  # on the ground, waiting: nothing to integrate
+        vsp = self._velocity_setpoint(target, p, pos, climb)
         # D on the velocity derivative, low-passed at MPC_VELD_LP as PX4 does
         rc = 1.0 / (2.0 * math.pi * p.vel_deriv_lp_hz) if p.vel_deriv_lp_hz > 0.0 else 0.0
         alpha = dt / (dt + rc) if dt + rc > 0.0 else 1.0
@@ -95,8 +159,8 @@ class PositionControl:
             + _or0(target.acc[i])
             for i in range(3)
         ]
-        thr_min = 0.0 if landed else p.thrust_min  # PX4 lets the thrust ramp up from zero on the ground
-        thr = _thrust(acc_sp, p, thr_min, p.tilt_max_takeoff if landed else p.tilt_max)
+        thr_min = p.thrust_min if flying else 0.0  # PX4 lets the thrust ramp up from zero on the takeoff
+        thr = _thrust(acc_sp, p, thr_min, p.tilt_max if flying else p.tilt_max_takeoff)
 
         # vertical anti-windup: no integration further into a saturated collective
         if (thr[2] <= thr_min and err[2] <= 0.0) or (thr[2] >= p.thrust_max and err[2] >= 0.0):
@@ -113,21 +177,18 @@ class PositionControl:
         arw = 2.0 / p.vel_p_xy
         err[0] -= arw * (wanted[0] - limited[0])
         err[1] -= arw * (wanted[1] - limited[1])
-        if not landed:
+        if self.takeoff.state >= TakeoffState.RAMPUP:
             self.vel_int = [vi + e * k * dt for vi, e, k in zip(self.vel_int, err, ki, strict=True)]
         return _attitude(thr, target, p, yaw)
 
     @staticmethod
-    def _velocity_setpoint(target: Target, p: Params, pos: Sequence[float]) -> list[float]:
+    def _velocity_setpoint(target: Target, p: Params, pos: Sequence[float], vmax_up: float) -> list[float]:
         """Position P plus the velocity feed-forward; horizontally the position's share is kept first."""
         gains = (p.pos_gain_xy, p.pos_gain_xy, p.pos_gain_z)
         from_pos = [k * (tp - x) if tp == tp else 0.0 for k, tp, x in zip(gains, target.pos, pos, strict=True)]
         vsp = [fp + _or0(tv) if tp == tp else tv for fp, tp, tv in zip(from_pos, target.pos, target.vel, strict=True)]
         vmax_xy = (
             min(p.max_speed_xy, target.max_speed_xy) if target.max_speed_xy == target.max_speed_xy else p.max_speed_xy
-        )
-        vmax_up = (
-            min(p.max_speed_up, target.max_speed_up) if target.max_speed_up == target.max_speed_up else p.max_speed_up
         )
         if vsp[0] == vsp[0] and vsp[1] == vsp[1]:
             vsp[0], vsp[1] = _constrain_xy(

@@ -31,7 +31,6 @@ import numpy as np
 
 from companion.frames import enu_to_ned
 from sim_bridge.sim.battery import Battery
-from sim_bridge.sim.flight_control import GRAVITY
 from sim_bridge.sim.params import Params
 from sim_bridge.sim.personality import PX4, Personality
 from sim_bridge.sim.setpoint import Target
@@ -122,7 +121,6 @@ class Vehicle:
         self._rtl_z = 0.0
         self._takeoff_z = self.home[2] + self.params.takeoff_alt
         self._armed_at = 0.0
-        self._takeoff_t = 0.0  # when the takeoff was commanded: its climb-rate ramp starts from there
         self._flown = False  # left the ground since arming
         self._landed_since: float | None = None
         self._sp: Target | None = None
@@ -281,7 +279,6 @@ class Vehicle:
         if self.personality.guided is not None and not (self.guided and self.armed and self.on_ground):
             return Result.DENIED
         self._takeoff_z = target_z
-        self._takeoff_t = now
         self.mode = "takeoff"
         self._enter("takeoff")
         self._event(f"takeoff to z={target_z:.2f}")
@@ -365,19 +362,8 @@ class Vehicle:
             pos=self._target.copy(),
             yaw=self._yaw_hold,
             max_speed_xy=p.cruise_speed,
-            max_speed_up=(self._takeoff_climb_limit() if self.mode == "takeoff" else p.auto_speed_up),
+            max_speed_up=(p.takeoff_speed if self.mode == "takeoff" else p.auto_speed_up),
         )
-
-    def _takeoff_climb_limit(self) -> float:
-        """PX4's takeoff handling: the climb-rate limit starts at -g / MPC_Z_VEL_P_ACC (a descent: no thrust),
-        COM_SPOOLUP_TIME after arming it ramps over MPC_TKO_RAMP_T to MPC_TKO_SPEED; the vehicle lifts off
-        on the way, once the limit turns upward."""
-        p = self.params
-        start = max(self._armed_at + p.spoolup_s, self._takeoff_t)
-        now = self._last_update if self._last_update is not None else start
-        low = -GRAVITY / p.vel_p_z
-        progress = 1.0 if p.takeoff_ramp_s <= 0.0 else _clip01((now - start) / p.takeoff_ramp_s)
-        return low + progress * (p.takeoff_speed - low)
 
     def _failsafes(self, now: float) -> None:
         p = self.params
@@ -466,7 +452,3 @@ class Vehicle:
                 self._rtl_phase = "land"
                 self._descending = True
                 self._target = self.home.copy()
-
-
-def _clip01(x: float) -> float:
-    return 0.0 if x < 0.0 else 1.0 if x > 1.0 else x
