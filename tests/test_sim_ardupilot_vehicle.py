@@ -13,6 +13,7 @@ import pytest
 
 from companion.link import ardupilot
 from companion.scenario import SCENARIO_DIR
+from tests.flight_rig import TAKEOFF_MAX_S
 from tests.sim_helpers import Client, mav, start_sim, stop_sim, wait_first_heartbeat
 
 BOOT_BASE = 34540
@@ -89,20 +90,23 @@ def test_guided_takeoff_velocity_and_timeout(tmp_path):
         assert c.command(mav.MAV_CMD_NAV_TAKEOFF, *[0.0] * 6, 4.0) == ACCEPTED  # 4 m above home
         c.setpoint = (1.0, 0.0, 0.0, math.nan)  # north at 1 m/s, sent during the climb: ignored
         x0 = c.msg("LOCAL_POSITION_NED").x
-        c.wait_for("4 m above home", lambda: c.msg("GLOBAL_POSITION_INT").relative_alt > 3700, 12.0)
+        c.wait_for("4 m above home", lambda: c.msg("GLOBAL_POSITION_INT").relative_alt > 3700, TAKEOFF_MAX_S)
         assert c.mode() == "guided"
         assert abs(c.msg("LOCAL_POSITION_NED").x - x0) < 0.3, "a velocity setpoint during the takeoff was flown"
-        c.wait_for("takeoff complete, then the velocity is flown", lambda: c.msg("LOCAL_POSITION_NED").vx > 0.9, 6.0)
+        # then the velocity is flown (the simulated loop answers as PX4's: 63 % of a step in about a second)
+        c.wait_for("takeoff complete, then the velocity is flown", lambda: c.msg("LOCAL_POSITION_NED").vx > 0.63, 6.0)
         assert abs(c.msg("GLOBAL_POSITION_INT").relative_alt / 1000.0 - 4.0) < 0.3
 
         c.pump(1.0)
         c.setpoint = None
         last = time.monotonic()
+        flying = _speed(c)
         c.pump(2.3)  # GUID_TIMEOUT (3 s) not over: still flying the last setpoint
-        assert _speed(c) > 0.8 and c.mode() == "guided"
-        c.wait_for("stopped after GUID_TIMEOUT", lambda: _speed(c) < 0.15, 4.0)
-        assert 3.0 <= time.monotonic() - last <= 5.5
+        assert _speed(c) > 0.9 * flying and c.mode() == "guided"
+        c.wait_for("braking after GUID_TIMEOUT", lambda: _speed(c) < 0.5 * flying, 4.0)
+        assert 3.0 <= time.monotonic() - last <= 4.5
         assert c.mode() == "guided" and c.armed(), "the timeout stops the vehicle; it changes no mode"
+        c.wait_for("stopped", lambda: _speed(c) < 0.15, 6.0)
         z = c.msg("GLOBAL_POSITION_INT").relative_alt
         c.pump(1.0)
         assert _speed(c) < 0.15 and abs(c.msg("GLOBAL_POSITION_INT").relative_alt - z) < 150

@@ -7,8 +7,10 @@ import time
 
 import pytest
 
+from companion.control.response import PX4_DEFAULT
 from companion.link import px4
 from companion.scenario import SCENARIO_DIR, load_scenario
+from tests.flight_rig import TAKEOFF_MAX_S
 from tests.sim_helpers import Client, mav, start_sim, stop_sim, wait_first_heartbeat
 
 BASE = 24540
@@ -46,7 +48,9 @@ def test_px4_flight_sequence(client):
     assert c.command(mav.MAV_CMD_NAV_TAKEOFF, *[0.0] * 6, origin_alt + 5.0) == mav.MAV_RESULT_ACCEPTED
     c.wait_for("takeoff mode", lambda: c.mode() == "takeoff", 2.0)
     c.wait_for(
-        "hold at 5 m", lambda: c.mode() == "hold" and abs(c.msg("GLOBAL_POSITION_INT").relative_alt - 5000) < 300, 15.0
+        "hold at 5 m",
+        lambda: c.mode() == "hold" and abs(c.msg("GLOBAL_POSITION_INT").relative_alt - 5000) < 300,
+        TAKEOFF_MAX_S,
     )
     c.pump(0.5)
     assert abs(c.msg("GLOBAL_POSITION_INT").relative_alt / 1000.0 - 5.0) < 0.3
@@ -66,8 +70,9 @@ def test_px4_flight_sequence(client):
     c.setpoint = (1.0, 0.0, 0.0, 0.0)
     c.pump(5.0)
     lp = c.msg("LOCAL_POSITION_NED")
-    assert abs(lp.x - x0 - 5.0) < 1.0, lp
-    assert abs(lp.vx - 1.0) < 0.1 and abs(lp.y) < 0.2
+    x, vx, _ = PX4_DEFAULT.discrete(5.0 - PX4_DEFAULT.delay)[1]  # PX4's identified response to the step, from rest
+    assert abs(lp.x - x0 - x) < 0.4, lp
+    assert abs(lp.vx - vx) < 0.1 and abs(lp.y) < 0.2
 
     c.setpoint = None
     stopped = time.monotonic()

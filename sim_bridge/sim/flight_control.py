@@ -26,6 +26,7 @@ from sim_bridge.sim.params import Params
 from sim_bridge.sim.setpoint import Target
 
 GRAVITY = 9.80665
+HOVER_ESTIMATE_TAU_S = 2.0  # how fast the hover thrust estimate settles (PX4's converges within seconds)
 
 
 @dataclass(frozen=True)
@@ -120,6 +121,8 @@ class PositionControl:
         self.vel_int = [0.0, 0.0, 0.0]
         self.vel_dot = [0.0, 0.0, 0.0]
         self.takeoff = Takeoff()
+        self.hover: float | None = None  # the hover thrust estimate (MPC_USE_HTE), None: MPC_THR_HOVER
+        self._thrust_up = 0.0  # the vertical thrust of the last step
 
     def step(
         self,
@@ -135,6 +138,7 @@ class PositionControl:
         if target is None:  # disarmed: motors off, integrators cleared
             self.vel_int = [0.0, 0.0, 0.0]
             self.vel_dot = [0.0, 0.0, 0.0]
+            self.hover = None
             self.takeoff.climb_limit(False, landed, False, 0.0, p, dt)
             return MOTORS_OFF
         desired = (
@@ -142,6 +146,7 @@ class PositionControl:
         )
         climb = self.takeoff.climb_limit(True, landed, _wants_takeoff(target, pos), desired, p, dt)
         flying = self.takeoff.state == TakeoffState.FLIGHT
+        hover = self._hover_thrust(p, flying, dt)
         if self.takeoff.state < TakeoffState.RAMPUP:
             self.vel_int = [0.0, 0.0, 0.0]  # on the ground, waiting: nothing to integrate
         vsp = self._velocity_setpoint(target, p, pos, climb)
@@ -160,7 +165,7 @@ class PositionControl:
             for i in range(3)
         ]
         thr_min = p.thrust_min if flying else 0.0  # PX4 lets the thrust ramp up from zero on the takeoff
-        thr = _thrust(acc_sp, p, thr_min, p.tilt_max if flying else p.tilt_max_takeoff)
+        thr = _thrust(acc_sp, hover, thr_min, p.tilt_max if flying else p.tilt_max_takeoff)
 
         # vertical anti-windup: no integration further into a saturated collective
         if (thr[2] <= thr_min and err[2] <= 0.0) or (thr[2] >= p.thrust_max and err[2] >= 0.0):
@@ -171,7 +176,7 @@ class PositionControl:
         thr[2] = min(thr[2], math.sqrt(max(z_max_sq, 0.0)))
         thr[0], thr[1] = _limit_xy(thr[0], thr[1], math.sqrt(max(p.thrust_max**2 - thr[2] ** 2, 0.0)))
         # horizontal tracking anti-windup: the acceleration the limits let through unwinds the integrator
-        produced = (thr[0] * GRAVITY / p.hover_thrust, thr[1] * GRAVITY / p.hover_thrust)
+        produced = (thr[0] * GRAVITY / hover, thr[1] * GRAVITY / hover)
         wanted = (acc_sp[0], acc_sp[1])
         limited = produced if math.hypot(*wanted) > math.hypot(*produced) else wanted
         arw = 2.0 / p.vel_p_xy
@@ -179,7 +184,19 @@ class PositionControl:
         err[1] -= arw * (wanted[1] - limited[1])
         if self.takeoff.state >= TakeoffState.RAMPUP:
             self.vel_int = [vi + e * k * dt for vi, e, k in zip(self.vel_int, err, ki, strict=True)]
+        self._thrust_up = thr[2]
         return _attitude(thr, target, p, yaw)
+
+    def _hover_thrust(self, p: Params, flying: bool, dt: float) -> float:
+        """PX4's hover thrust estimator (MPC_USE_HTE 1), as a low pass: in flight, the vertical thrust over
+        the vertical acceleration it gave (g / (g + a_z)) converges on what really hovers the vehicle,
+        starting from MPC_THR_HOVER; without it MPC_THR_HOVER is used as it is."""
+        if not p.use_hover_estimator or self.hover is None:
+            self.hover = p.hover_thrust
+        if p.use_hover_estimator and flying and self._thrust_up > 0.0:
+            seen = self._thrust_up * GRAVITY / max(GRAVITY + self.vel_dot[2], 0.5 * GRAVITY)
+            self.hover += min(dt / HOVER_ESTIMATE_TAU_S, 1.0) * (_clip(seen, 0.1, 0.9) - self.hover)
+        return self.hover
 
     @staticmethod
     def _velocity_setpoint(target: Target, p: Params, pos: Sequence[float], vmax_up: float) -> list[float]:
@@ -217,7 +234,7 @@ def _constrain_xy(first: tuple[float, float], second: tuple[float, float], limit
     return first[0] + s * u[0], first[1] + s * u[1]
 
 
-def _thrust(acc_sp: Sequence[float], p: Params, thr_min: float, tilt_max: float) -> list[float]:
+def _thrust(acc_sp: Sequence[float], hover: float, thr_min: float, tilt_max: float) -> list[float]:
     """The thrust vector (ENU, 0..1 of the rotors' maximum) for an acceleration setpoint: its direction from the
     horizontal acceleration against gravity (vertical decoupled, MPC_ACC_DECOUPLE 1), tilt-limited; its
     vertical part from the vertical acceleration scaled by the hover thrust."""
@@ -228,7 +245,7 @@ def _thrust(acc_sp: Sequence[float], p: Params, thr_min: float, tilt_max: float)
         bx, by = bx * scale, by * scale
     n = math.sqrt(bx * bx + by * by + bz * bz)
     bx, by, bz = bx / n, by / n, bz / n
-    up = acc_sp[2] * p.hover_thrust / GRAVITY + p.hover_thrust
+    up = acc_sp[2] * hover / GRAVITY + hover
     collective = max(up / bz, thr_min)
     return [bx * collective, by * collective, bz * collective]
 

@@ -91,6 +91,7 @@ class Params:
     vel_d_z: float = _p("MPC_Z_VEL_D_ACC", 0.0, 0.0, 2.0)
     vel_deriv_lp_hz: float = _p("MPC_VELD_LP", 5.0, 0.0, 10.0)  # low pass of the velocity derivative (D term)
     hover_thrust: float = _p("MPC_THR_HOVER", 0.5, 0.1, 0.8)  # SIH's airframe really hovers at 0.49
+    use_hover_estimator: int = _p("MPC_USE_HTE", 1, 0, 1, INT)  # estimate the hover thrust in flight
     thrust_min: float = _p("MPC_THR_MIN", 0.12, 0.05, 0.5)
     thrust_max: float = _p("MPC_THR_MAX", 1.0, 0.0, 1.0)
     thrust_xy_margin: float = _p("MPC_THR_XY_MARG", 0.3, 0.0, 0.5)  # kept for horizontal control

@@ -8,7 +8,8 @@
 
   The fast inner loops of PX4 run here, inside JSBSim at its own rate, so only the slow loops
   cross the Python boundary:
-    attitude P (MC_ROLL_P / MC_PITCH_P 6.5) -> body-rate P (bandwidth 20 rad/s) -> torque/thrust
+    attitude P (MC_ROLL_P / MC_PITCH_P 6.5) -> body-rate PID (PX4's MC_*RATE_* defaults; yaw: a rate P
+    of bandwidth 10 rad/s) -> torque/thrust
     allocation (quad X, PX4 motor order) -> per-rotor thrust command -> first-order rotor lag.
   Inputs (set from Python): fcs/roll-sp-rad, fcs/pitch-sp-rad, fcs/yaw-rate-sp-rps,
   fcs/thrust-sp (collective, 0..1 of all rotors' maximum), fcs/motor-ok[0..3] (0 = failed).
@@ -97,16 +98,34 @@
         <function><property>fcs/yaw-rate-sp-rps</property></function>
         <clipto><min>-3.49</min><max>3.49</max></clipto>  <!-- MC_YAWRATE_MAX 200 deg/s -->
       </fcs_function>
-      <!-- torque demands, N*m: inertia * rate gain * rate error (rate bandwidth ~20 rad/s) -->
+      <!-- PX4's rate controller with its defaults (MC_ROLLRATE_P / _I / _D 0.15 / 0.2 / 0.003, K 1, the same
+           for pitch) gives a normalised torque; PX4's allocation (CA_ROTOR*_PX/PY +-1, normalised roll and
+           pitch columns) turns 1 into +-0.707 of full thrust on each rotor, which on SIH's rotors
+           (SIH_T_MAX 5 N at SIH_L_ROLL 0.2 m) is 2.83 N m. The integrator resets while disarmed. -->
+      <fcs_function name="fcs/rate-int-trigger">
+        <function><difference><property>fcs/armed</property><value>1</value></difference></function>
+      </fcs_function>
+      <fcs_function name="fcs/p-err">
+        <function><difference><property>fcs/p-sp</property><property>velocities/p-rad_sec</property></difference></function>
+      </fcs_function>
+      <fcs_function name="fcs/q-err">
+        <function><difference><property>fcs/q-sp</property><property>velocities/q-rad_sec</property></difference></function>
+      </fcs_function>
+      <pid name="fcs/roll-torque-norm">
+        <input>fcs/p-err</input><kp>0.15</kp><ki>0.2</ki><kd>0.003</kd>
+        <trigger>fcs/rate-int-trigger</trigger>
+        <clipto><min>-1</min><max>1</max></clipto>
+      </pid>
+      <pid name="fcs/pitch-torque-norm">
+        <input>fcs/q-err</input><kp>0.15</kp><ki>0.2</ki><kd>0.003</kd>
+        <trigger>fcs/rate-int-trigger</trigger>
+        <clipto><min>-1</min><max>1</max></clipto>
+      </pid>
       <fcs_function name="fcs/tau-x">
-        <function><product><value>0.5</value>
-          <difference><property>fcs/p-sp</property><property>velocities/p-rad_sec</property></difference>
-        </product></function>
+        <function><product><value>2.828</value><property>fcs/roll-torque-norm</property></product></function>
       </fcs_function>
       <fcs_function name="fcs/tau-y">
-        <function><product><value>0.5</value>
-          <difference><property>fcs/q-sp</property><property>velocities/q-rad_sec</property></difference>
-        </product></function>
+        <function><product><value>2.828</value><property>fcs/pitch-torque-norm</property></product></function>
       </fcs_function>
       <fcs_function name="fcs/tau-z">
         <function><product><value>0.3</value>
