@@ -123,6 +123,7 @@ class PositionControl:
         self.takeoff = Takeoff()
         self.hover: float | None = None  # the hover thrust estimate (MPC_USE_HTE), None: MPC_THR_HOVER
         self._thrust_up = 0.0  # the vertical thrust of the last step
+        self._acc_up = 0.0  # and its vertical acceleration setpoint
 
     def step(
         self,
@@ -184,18 +185,21 @@ class PositionControl:
         err[1] -= arw * (wanted[1] - limited[1])
         if self.takeoff.state >= TakeoffState.RAMPUP:
             self.vel_int = [vi + e * k * dt for vi, e, k in zip(self.vel_int, err, ki, strict=True)]
-        self._thrust_up = thr[2]
+        self._thrust_up, self._acc_up = thr[2], acc_sp[2]
         return _attitude(thr, target, p, yaw)
 
     def _hover_thrust(self, p: Params, flying: bool, dt: float) -> float:
         """PX4's hover thrust estimator (MPC_USE_HTE 1), as a low pass: in flight, the vertical thrust over
         the vertical acceleration it gave (g / (g + a_z)) converges on what really hovers the vehicle,
-        starting from MPC_THR_HOVER; without it MPC_THR_HOVER is used as it is."""
-        if not p.use_hover_estimator or self.hover is None:
-            self.hover = p.hover_thrust
+        starting from MPC_THR_HOVER; without it MPC_THR_HOVER is used as it is. As PX4's
+        updateHoverThrust, the vertical integrator takes up the change, so the thrust stays the same."""
+        if not p.use_hover_estimator or self.hover is None or not flying:
+            self.hover = p.hover_thrust  # PX4 starts every flight from MPC_THR_HOVER
         if p.use_hover_estimator and flying and self._thrust_up > 0.0:
             seen = self._thrust_up * GRAVITY / max(GRAVITY + self.vel_dot[2], 0.5 * GRAVITY)
+            before = self.hover
             self.hover += min(dt / HOVER_ESTIMATE_TAU_S, 1.0) * (_clip(seen, 0.1, 0.9) - self.hover)
+            self.vel_int[2] += (self._acc_up + GRAVITY) * (before / self.hover - 1.0)
         return self.hover
 
     @staticmethod
