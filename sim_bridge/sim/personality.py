@@ -47,6 +47,7 @@ class Personality:
     guided: str | None = None  # ArduPilot's GUIDED rules in this mode (None: PX4's offboard rules)
     boots: bool = False  # boot time that overwrites modes, EKF delay before arming
     takeoff_above_home: bool = False  # NAV_TAKEOFF param7: metres above home (else AMSL)
+    takeoff_done_m: float | None = None  # the takeoff is complete this close below (None: PX4's NAV_MC_ALT_RAD)
 
     def behaviour(self, mode: str) -> str | None:
         return self.behaviours.get(mode)
@@ -102,6 +103,7 @@ ARDUCOPTER = Personality(
     guided="guided",
     boots=True,
     takeoff_above_home=True,
+    takeoff_done_m=0.1,  # Copter ends the takeoff at the altitude; GUIDED then flies setpoints
 )
 
 PERSONALITIES = {p.name: p for p in (PX4, ARDUCOPTER)}

@@ -441,7 +441,8 @@ class Vehicle:
         if not self.armed:
             return
         p = self.pos
-        if self.mode == "takeoff" and self._target[2] - p[2] < self.params.takeoff_alt_rad:
+        done = self.personality.takeoff_done_m
+        if self.mode == "takeoff" and self._target[2] - p[2] < (self.params.takeoff_alt_rad if done is None else done):
             self.mode = "hold"  # PX4 loiters at the takeoff altitude (target kept)
             self._event("takeoff complete -> hold")
         elif self.mode == "rtl":
