@@ -52,6 +52,30 @@ def test_read_by_name_and_by_index(rig):
     assert m3.param_value == pytest.approx(45.0)  # degrees on the wire, as PX4
 
 
+# what PX4 v1.16.0 SITL with the SIH quadrotor answers (`px4-param show` on ../shared/px4-sih's build)
+PX4_SIH = {
+    "MPC_XY_VEL_P_ACC": 1.8,
+    "MPC_XY_VEL_I_ACC": 0.4,
+    "MPC_XY_VEL_D_ACC": 0.2,
+    "MPC_Z_VEL_P_ACC": 4.0,
+    "MPC_XY_P": 0.95,
+    "MPC_THR_HOVER": 0.5,
+    "MPC_TKO_SPEED": 1.5,
+    "MPC_TKO_RAMP_T": 3.0,
+    "MPC_TILTMAX_AIR": 45.0,
+    "MPC_YAWRAUTO_MAX": 45.0,
+    "RTL_RETURN_ALT": 30.0,
+    "COM_LOW_BAT_ACT": 3,
+    "SIM_BAT_DRAIN": 60.0,
+}
+
+
+@pytest.mark.parametrize(("name", "px4"), sorted(PX4_SIH.items()))
+def test_read_answers_px4_sihs_default(rig, name, px4):
+    (m,) = of_kind(rig.exchange(rig.enc.param_request_read_encode(1, 1, name.encode(), -1)), "PARAM_VALUE")
+    assert m.param_id == name and value_of(m) == pytest.approx(px4, abs=1e-6)
+
+
 def test_set_takes_effect_and_answers_the_value_in_force(rig):
     back = rig.exchange(rig.enc.param_set_encode(1, 1, b"COM_OF_LOSS_T", 2.5, MAV.MAV_PARAM_TYPE_REAL32))
     (m,) = of_kind(back, "PARAM_VALUE")
