@@ -92,6 +92,12 @@ def assert_matches_truth(state: VehicleState, at: float, truth_log: Path, tolera
     assert np.linalg.norm(state.position - where) < tolerance_m, f"link says {state.position}, truth {where}"
 
 
+def answering(s: VehicleState) -> bool:
+    """Moving along VELOCITY_ENU at 63 % of it or more, and not across it."""
+    along = s.velocity @ VELOCITY_ENU / np.linalg.norm(VELOCITY_ENU)
+    return along > 0.63 * np.linalg.norm(VELOCITY_ENU) and np.linalg.norm(s.velocity) - along < 0.1
+
+
 def at_takeoff_height(s: VehicleState) -> bool:
     return s.airborne and s.position is not None and abs(s.position[2] - ALTITUDE_UP_M) < 0.15
 
@@ -179,7 +185,7 @@ def test_vehicle_state_is_the_simulators_truth_in_the_shared_frame(
             time.sleep(1.0)  # PX4 enters offboard only on a setpoint stream
             enter(link, FlightMode.OFFBOARD, names[FlightMode.OFFBOARD])
             stream.velocity = VELOCITY_ENU  # ArduPilot flies it once its takeoff is complete
-            moving = wait_state(link, "the velocity", lambda s: np.linalg.norm(s.velocity - VELOCITY_ENU) < 0.1, 8.0)
+            moving = wait_state(link, "the velocity answered", answering, 8.0)  # PX4's loop: 63 % in about 1 s
             truth = truth_at(truth_log, time.time())
             assert np.linalg.norm(moving.velocity - [truth["vx"], truth["vy"], truth["vz"]]) < 0.15
             time.sleep(1.5)

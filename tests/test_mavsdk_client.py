@@ -26,6 +26,7 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
+from companion.control.response import PX4_DEFAULT
 from companion.link import px4
 from tests.sim_helpers import mav, mavutil, start_sim, stop_sim
 
@@ -176,7 +177,8 @@ async def _fly_north(vehicle: int) -> None:
             assert modes.value == FlightMode.OFFBOARD, f"left offboard while flying: {modes.changes}"
             north = end.position.north_m - start.position.north_m
             east = end.position.east_m - start.position.east_m
-            assert abs(north - 5.0) <= 1.0, f"moved {north:.2f} m north (east {east:.2f} m) in 5 s at 1 m/s"
+            expected = PX4_DEFAULT.discrete(5.0 - PX4_DEFAULT.delay)[1][0]  # PX4's identified response, from rest
+            assert abs(north - expected) <= 0.5, f"moved {north:.2f} m north (east {east:.2f} m) in 5 s at 1 m/s"
             await d.offboard.stop()
             await modes.until("leaving OFFBOARD after offboard.stop()", 3.0, lambda m: m != FlightMode.OFFBOARD)
         finally:
@@ -290,6 +292,7 @@ async def _battery_runs_out(vehicle: int) -> None:
     async with connect(vehicle) as d:
         await d.param.set_param_float("SIM_BAT_DRAIN", 25.0)  # PX4 SITL's battery simulation parameters
         await d.param.set_param_float("SIM_BAT_MIN_PCT", 5.0)
+        await d.param.set_param_int("COM_LOW_BAT_ACT", 2)  # land at critical (PX4 SITL's default 3: RTL)
         await take_off(d)
         battery = Latest(d.telemetry.subscribe_battery())
         modes = Latest(d.telemetry.subscribe_flight_mode())
