@@ -126,7 +126,7 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     ev.add_argument(
         "--plant",
         default="lagged",
-        help="ideal (velocity = command), lagged (default: tau 0.3 s) or jsbsim (the simulator's vehicles)",
+        help="ideal (velocity = command), lagged (default: PX4's identified velocity response) or jsbsim (the simulator's vehicles)",
     )
     ev.add_argument("--positioning", default=None, metavar="GRADE", help=POSITIONING_HELP)
     ev.add_argument("--out", type=Path, default=None, help="output directory (default runs/eval-<time>)")

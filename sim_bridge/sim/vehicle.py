@@ -376,7 +376,7 @@ class Vehicle:
             pos=self._target.copy(),
             yaw=self._yaw_hold,
             max_speed_xy=p.cruise_speed,
-            max_speed_up=(p.takeoff_speed if self.mode == "takeoff" else math.nan),
+            max_speed_up=(p.takeoff_speed if self.mode == "takeoff" else p.auto_speed_up),
         )
 
     def _failsafes(self, now: float) -> None:
@@ -455,7 +455,8 @@ class Vehicle:
         if not self.armed:
             return
         p = self.pos
-        if self.mode == "takeoff" and self._target[2] - p[2] < 0.1:
+        done = self.personality.takeoff_done_m
+        if self.mode == "takeoff" and self._target[2] - p[2] < (self.params.takeoff_alt_rad if done is None else done):
             self.mode = "hold"  # PX4 loiters at the takeoff altitude (target kept)
             self._event("takeoff complete -> hold")
         elif self.mode == "rtl":
