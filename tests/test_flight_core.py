@@ -79,9 +79,9 @@ def test_autostart_arms_takes_off_primes_then_asks_for_offboard_and_flies():
     assert [(r.want.kind, r.want.mode) for r in ask] == [("set_mode", FlightMode.OFFBOARD)]
     c.tick(TickInputs(1.9, 1.9, vehicle(1.9)))
     assert c.phase == Phase.ASSEMBLING  # a swarm of one is assembled at once
-    c.tick(TickInputs(2.0, 2.0, vehicle(2.0)))
+    flying = c.tick(TickInputs(2.0, 2.0, vehicle(2.0)))
     assert c.phase == Phase.MISSION
-    assert np.allclose(c.tick(TickInputs(2.1, 2.1, vehicle(2.1))).command, [1.0, 0.0, 0.0])
+    assert np.allclose(flying.command, [1.0, 0.0, 0.0])  # as asked (PX4's integrator still empty: no shaping)
 
 
 def three(phase=Phase.ASSEMBLING, assemble_timeout_s=45.0):
