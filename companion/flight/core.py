@@ -187,7 +187,10 @@ class FlightCore:
         position = v.position
         points = self._points(inp.now, v, position)
         obs = Observation(inp.t, position, v.velocity, inp.neighbours, points, v.position_sigma or 0.0)
-        decision, decide_s = self._decide(obs, events)
+        if self.phase in (Phase.ASSEMBLING, Phase.MISSION):
+            decision, decide_s = self._decide(obs, events)
+        else:  # nothing uses a decision yet: no solve costs the autopilot CPU while it takes off on a shared core
+            decision, decide_s = Decision(np.zeros(3), np.zeros((0, 3)), self.settings.setup.dt, "formation", 1.0), 0.0
         action: Action | None = None
         if self.phase == Phase.MISSION:
             ok = decision.status == "ok" and decide_s <= self.settings.setup.dt
