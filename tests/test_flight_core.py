@@ -92,14 +92,16 @@ def three(phase=Phase.ASSEMBLING, assemble_timeout_s=45.0):
     )
 
 
-def peer(i, t, assembled, x=0.0):
-    return NeighbourState(i, t, np.array([x, 3.0 * i, 5.0]), np.zeros(3), assembled=assembled)
+def peer(i, t, up, x=0.0):
+    """Neighbour i heard at t: `up`, at altitude in offboard (or in its mission); else still on its way up."""
+    return NeighbourState(i, t, np.array([x, 3.0 * i, 5.0]), np.zeros(3), starting=not up)
 
 
 def test_the_mission_starts_only_once_every_drone_is_at_altitude_in_offboard():
-    """PX4's takeoffs take 9-16 s: a drone up first holds where offboard began until the last one is up."""
+    """PX4's takeoffs take 9-16 s: a drone up first holds where offboard began until the last one is up
+    (drone 2 still climbing); then the mission starts."""
     c = three()
-    held = c.tick(TickInputs(0.0, 0.0, vehicle(0.0), neighbours=(peer(1, 0.0, True),)))
+    held = c.tick(TickInputs(0.0, 0.0, vehicle(0.0), neighbours=(peer(1, 0.0, True), peer(2, 0.0, False))))
     assert c.phase == Phase.ASSEMBLING and np.allclose(held.command, 0.0)  # not the controller's 1 m/s
     drifted = c.tick(TickInputs(5.0, 5.0, vehicle(5.0, x=0.4), neighbours=(peer(1, 5.0, True), peer(2, 5.0, False))))
     assert c.phase == Phase.ASSEMBLING and drifted.command[0] < -0.3  # back to where it began
@@ -112,12 +114,12 @@ def test_the_mission_starts_only_once_every_drone_is_at_altitude_in_offboard():
 
 def test_a_swarm_that_does_not_assemble_in_time_holds_and_says_which_drone_is_missing():
     c = three(assemble_timeout_s=20.0)
-    c.tick(TickInputs(0.0, 0.0, vehicle(0.0), neighbours=(peer(1, 0.0, True),)))
-    tick = c.tick(TickInputs(20.5, 20.5, vehicle(20.5), neighbours=(peer(1, 20.5, True),)))
+    c.tick(TickInputs(0.0, 0.0, vehicle(0.0), neighbours=(peer(1, 0.0, True), peer(2, 0.0, False))))
+    tick = c.tick(TickInputs(20.5, 20.5, vehicle(20.5), neighbours=(peer(1, 20.5, True), peer(2, 20.5, False))))
     assert c.phase == Phase.FAILSAFE and tick.command is None
     assert [(r.want.kind, r.want.mode) for r in tick.requests] == [("set_mode", FlightMode.HOLD)]
     why = [e.fields["why"] for e in tick.events if e.kind == "phase"][0]
-    assert "drone(s) 2 not at altitude in offboard" in why
+    assert "drone(s) 2 still on the way up" in why
 
 
 def test_a_refused_command_is_logged_and_asked_again_only_after_the_retry_period():

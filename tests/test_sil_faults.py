@@ -75,7 +75,7 @@ def test_killed_companion_and_cut_link_rejoin_and_gps_loss_lands(tmp_path: Path)
     (restart,) = events(m, "companion restarted", 2)
     assert ["wait_healthy", "wait_start", "priming", "entering_offboard", "assembling", "mission"] == phases_after(
         logs, 2, restart["t"]
-    )[:5], why
+    )[:6], why
     assert any(e["accepted"] for e in events(m, "operator start", 2)), why
     assert kill["recovery_s"] is not None, why
     # link cut: the companion noticed, the autopilot left offboard, and after the link came back

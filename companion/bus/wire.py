@@ -46,7 +46,7 @@ class Health(enum.IntFlag):
     IN_MISSION = 1 << 4  # mission started and not finished
     GOAL_REACHED = 1 << 5
     POSITION_OK = 1 << 6  # position is placed in the shared frame (trust it for separation)
-    ASSEMBLED = 1 << 7  # at altitude in offboard, waiting for the whole swarm before the mission starts together
+    STARTING = 1 << 7  # started, on its way into the mission (arming, taking off, entering offboard): wait for it
 
 
 class WireError(ValueError):
@@ -114,7 +114,7 @@ class StateMessage:
             trajectory=np.asarray(self.trajectory, dtype=float).reshape(-1, 3),
             trajectory_dt=float(self.trajectory_dt),
             cooperative=bool(self.health & Health.IN_MISSION),
-            assembled=bool(self.health & (Health.ASSEMBLED | Health.IN_MISSION)),
+            starting=bool(self.health & Health.STARTING),
         )
 
 
@@ -256,5 +256,5 @@ def decode_neighbour(data: bytes | bytearray | memoryview) -> tuple[NeighbourSta
     """`decode_state(data).to_neighbour()` and the message's seq, without the StateMessage in between
     (the receive path does this for every neighbour's every message); the same checks and WireErrors."""
     drone_id, seq, t, health, pos, vel, mode, kappa, traj, traj_dt = _decode(data)
-    in_mission, assembled = bool(health & Health.IN_MISSION), bool(health & (Health.ASSEMBLED | Health.IN_MISSION))
-    return NeighbourState(drone_id, t, pos, vel, mode, kappa, traj, traj_dt, in_mission, assembled), seq
+    in_mission, starting = bool(health & Health.IN_MISSION), bool(health & Health.STARTING)
+    return NeighbourState(drone_id, t, pos, vel, mode, kappa, traj, traj_dt, in_mission, starting), seq

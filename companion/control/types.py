@@ -33,8 +33,8 @@ class NeighbourState:
     # its companion flies it, behind its own safety filter; False: handed to its autopilot (holding, landing,
     # at the goal, not yet started), which neither follows the trajectory nor makes room
     cooperative: bool = True
-    # at altitude in the flying mode, ready to start the mission with the swarm (or already in it)
-    assembled: bool = False
+    # started and on its way into the mission (arming, taking off, entering the flying mode): the others wait for it
+    starting: bool = False
 
     def position_at(self, t: float) -> np.ndarray:
         """Where this neighbour is expected at time t: its shared prediction, else constant velocity."""

@@ -39,7 +39,7 @@ from companion.control.types import Controller, ControllerSetup, controller_setu
 from companion.daemon.config import CompanionConfig, load_virtual_obstacles
 from companion.daemon.flight_log import FlightLog
 from companion.flight.core import Answer, FlightCore, Request, Tick, TickInputs
-from companion.flight.lifecycle import STREAMING, Phase
+from companion.flight.lifecycle import ON_THE_WAY_UP, STREAMING, Phase
 from companion.flight.settings import FlightSettings, flight_settings
 from companion.flight.state import FlightMode, VehicleState
 from companion.frames import GeoOrigin
@@ -343,8 +343,8 @@ class Companion:
             health |= Health.CONTROLLER_FALLBACK
         if self.phase == Phase.MISSION:
             health |= Health.IN_MISSION
-        if self.phase == Phase.ASSEMBLING:
-            health |= Health.ASSEMBLED
+        if self.phase in ON_THE_WAY_UP:
+            health |= Health.STARTING
         if self.phase in (Phase.AT_GOAL, Phase.DONE):
             health |= Health.GOAL_REACHED
         self._seq += 1

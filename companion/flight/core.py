@@ -275,10 +275,8 @@ class FlightCore:
                 events.append(Event("command", {"what": want.describe(), "result": a.said}))
 
     def _unassembled(self, neighbours: tuple[NeighbourState, ...]) -> tuple[int, ...]:
-        """The other drones of the swarm not heard at altitude in offboard (or in their mission)."""
-        ready = {n.drone_id for n in neighbours if n.assembled}
-        me = self.settings.setup.drone_id
-        return tuple(i for i in range(len(self.settings.setup.offsets)) if i != me and i not in ready)
+        """The other drones heard on their way up: assembling waits for them."""
+        return tuple(sorted(n.drone_id for n in neighbours if n.starting))
 
     def _advance(
         self,

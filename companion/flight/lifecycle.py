@@ -2,9 +2,10 @@
 
 connect -> healthy -> wait for start -> arm -> take off -> prime setpoints -> offboard ->
 assemble -> mission -> at goal (hold or land) -> done. Assembling holds in offboard at the mission
-altitude until every drone of the swarm is there too (or already in its mission), so the swarm starts
-its mission together: PX4's takeoffs take 9-16 s, and drones that entered the mission as they came
-up started it seconds apart. A swarm that does not assemble within `assemble_timeout_s` holds. Whatever goes wrong, the companion stops
+altitude while any drone of the swarm is still on its way up (its STARTING health bit), so the swarm
+starts its mission together: PX4's takeoffs take 9-16 s, and drones that entered the mission as they
+came up started it seconds apart. Drones landed, done or not heard are not waited for (a drone resuming
+from the air joins those flying). A swarm that does not assemble within `assemble_timeout_s` holds. Whatever goes wrong, the companion stops
 commanding and never takes the vehicle back by itself:
 - the autopilot stops heartbeating -> link_lost; when it is back -> wait_start (only a
   fresh start flies again);
@@ -66,6 +67,8 @@ OTHERS_MODES = frozenset({FlightMode.MANUAL, FlightMode.ALTITUDE, FlightMode.POS
 TERMINAL = frozenset({Phase.DONE, Phase.OVERRIDDEN, Phase.FAILSAFE, Phase.FAILED})
 # phases in which the operator put the vehicle in an autopilot mode; on the ground again, they wait for a start
 OPERATOR_HANDS_OFF = frozenset({Phase.HOLDING, Phase.LANDING, Phase.RETURNING})
+# phases on the way up, before assembling: the others wait for a drone in one (its STARTING bit)
+ON_THE_WAY_UP = frozenset({Phase.ARMING, Phase.TAKING_OFF, Phase.PRIMING, Phase.ENTERING_OFFBOARD})
 # phases on the way into the mission: a start there is already under way
 STARTING = frozenset(
     {Phase.ARMING, Phase.TAKING_OFF, Phase.PRIMING, Phase.ENTERING_OFFBOARD, Phase.ASSEMBLING, Phase.MISSION}
@@ -154,7 +157,7 @@ def advance(
     unassembled: tuple[int, ...] = (),
 ) -> Step:
     """The phase after this tick: `since` is when `phase` began, `now` the tick's time (the same clock);
-    `unassembled` the drones of the swarm not (yet) heard at altitude in offboard or in their mission."""
+    `unassembled` the drones of the swarm heard on their way up (not yet at altitude in offboard)."""
     link_ok = now - v.heartbeat_at <= s.heartbeat_timeout_s
     if phase == Phase.LINK_LOST:
         return (
@@ -201,10 +204,10 @@ def advance(
         return Step(phase, want=Want("set_mode", FlightMode.OFFBOARD))
     if phase == Phase.ASSEMBLING:
         if not unassembled:
-            return Step(Phase.MISSION, "the whole swarm is at altitude in offboard")
+            return Step(Phase.MISSION, "no drone of the swarm still on its way up")
         if now - since > s.flight.assemble_timeout_s:
             missing = ", ".join(str(i) for i in unassembled)
-            why = f"mission start timed out: drone(s) {missing} not at altitude in offboard after {now - since:.0f} s"
+            why = f"mission start timed out: drone(s) {missing} still on the way up after {now - since:.0f} s"
             return Step(Phase.FAILSAFE, f"{why}; hold", once=Want("set_mode", FlightMode.HOLD))
         return Step(phase)
     if phase == Phase.MISSION:

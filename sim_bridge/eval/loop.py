@@ -25,7 +25,7 @@ import numpy as np
 
 from companion.control.types import NeighbourState
 from companion.flight.core import Answer, Event, FlightCore, TickInputs, TickRecord
-from companion.flight.lifecycle import Phase, Want
+from companion.flight.lifecycle import ON_THE_WAY_UP, Phase, Want
 from companion.flight.state import ObstacleScan, VehicleState
 from companion.geometry import polygon_edges
 from companion.scenario import Scenario
@@ -222,7 +222,7 @@ def fly_loop(
                         d.trajectory,
                         d.trajectory_dt,
                         flying,
-                        flying or core.phase == Phase.ASSEMBLING,
+                        core.phase in ON_THE_WAY_UP,
                     )
                 )
         published.append(now_states)
