@@ -78,7 +78,9 @@ def test_erc_in_the_open_reaches_the_goal_and_the_metrics_agree_with_the_track(o
     # a formed-up pentagon in the open: the helper sees open ticks and a small error there
     assert f.open_field_mask().sum() > 50
     assert f.open_field_formation_error() < 0.1
-    assert np.all(f.statuses == "ok") and np.all(f.solve_times > 0.0)
+    flying = np.array([[r.phase == "mission" for r in row] for row in f.run.records])
+    assert flying[0].all() and np.all(f.statuses == "ok")
+    assert np.all(f.solve_times[flying] > 0.0)  # (past the goal nothing is solved: nothing would use it)
     assert f.traces[0].d_ref == pytest.approx(1.0) and not f.traces[0].tailgating.any()
 
 
