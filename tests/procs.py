@@ -9,6 +9,9 @@ from pathlib import Path
 
 import tomli_w
 
+# the phases a started companion goes through into its mission, in order (companion.flight.lifecycle)
+WAY_IN = ("wait_healthy", "arming", "taking_off", "priming", "entering_offboard", "assembling", "mission")
+
 
 def start_sim(scenario: Path, vehicles: int, base_port: int, truth_log: Path | None = None) -> subprocess.Popen:
     args = [sys.executable, "-m", "sim_bridge.sim.main", "--vehicles", str(vehicles), "--scenario", str(scenario),

@@ -23,7 +23,7 @@ from companion.link.mavlink_link import MavlinkLink
 from companion.scenario import SCENARIO_DIR, load_scenario
 from sim_bridge.sil.launcher import SilOptions, companion_config
 from sim_bridge.sim.simulator import local_port_offset
-from tests.procs import start_companion, stop
+from tests.procs import WAY_IN, start_companion, stop
 from tests.sim_helpers import start_sim, stop_sim
 
 FLY_BASE, KEYS_BASE, ZENOH_PORT = 19540, 19560, 19650  # this file owns 19540..19659 (vehicles bind base + 40 + i)
@@ -124,15 +124,7 @@ def test_a_signed_companion_flies_while_forged_packets_do_nothing(tmp_path: Path
             f.close()
     records = read_flight_log(log)
     phases = [r["phase"] for r in records if r["kind"] == "phase"]
-    assert phases[:7] == [
-        "wait_healthy",
-        "arming",
-        "taking_off",
-        "priming",
-        "entering_offboard",
-        "assembling",
-        "mission",
-    ], phases
+    assert phases[:7] == list(WAY_IN), phases
     assert records[-1]["kind"] == "shutdown"
     assert records[-1]["link"] == {"malformed": 0, "unsigned": spoofer.sent, "bad_signature": 0}, records[-1]
     sim_log = (tmp_path / "sim-stderr.log").read_text()

@@ -24,7 +24,7 @@ from companion.link import px4
 from companion.link.mavsdk_link import MavsdkLink, mavsdk_url
 from companion.scenario import SCENARIO_DIR, load_scenario
 from sim_bridge.sil.launcher import SilOptions, companion_config
-from tests.procs import start_companion, stop
+from tests.procs import WAY_IN, start_companion, stop
 from tests.sim_helpers import mav, mavutil, start_sim, stop_sim
 
 BASE_GOAL, ZENOH_GOAL = 35540, 35447
@@ -88,17 +88,7 @@ def test_mavsdk_companion_flies_to_the_goal_line_and_holds(tmp_path: Path) -> No
         stop_sim(sim)
     recs = read_flight_log(log)
     seen = phases(recs)
-    for p in (
-        "wait_healthy",
-        "arming",
-        "taking_off",
-        "priming",
-        "entering_offboard",
-        "assembling",
-        "mission",
-        "at_goal",
-        "done",
-    ):
+    for p in (*WAY_IN, "at_goal", "done"):
         assert p in seen, f"phase {p} missing: {seen}"
     assert "overridden" not in seen and "link_lost" not in seen, seen
     goal = load_scenario(SCENARIO).mission.goal_line
