@@ -140,16 +140,18 @@ def fault_outcome(
 
 
 def _drift(track: TruthTrack, scenario: Scenario, flying: list[int], begin: float, end: float | None) -> float | None:
-    """How far the flying drones' centre moved across the travel direction from the fault's begin to its end
-    (a liar's neighbours follow its false position: the whole formation slides sideways)."""
+    """How far the flying drones' centre got across the travel direction during the fault, signed, the
+    largest excursion from where it was at the fault's begin (a gust pushes the formation aside and the
+    controller takes it back; a liar's neighbours follow its false position and the formation slides).
+    The peak, not the end: a drone lost in the meantime re-centres the formation at the end."""
     if not flying:
         return None
     ka = min(int(np.searchsorted(track.t, begin)), len(track.t) - 1)
     kb = len(track.t) - 1 if end is None else min(int(np.searchsorted(track.t, end)), len(track.t) - 1)
     ux, uy = scenario.mission.u_ref
-    across = np.array([-uy, ux])
-    centre = track.position[[ka, kb]][:, flying, :2].mean(axis=1) @ across
-    return round(float(centre[1] - centre[0]), 2)
+    across = track.position[ka : kb + 1][:, flying, :2].mean(axis=1) @ np.array([-uy, ux])
+    moved = across - across[0]
+    return round(float(moved[int(np.argmax(np.abs(moved)))]), 2)
 
 
 def _airborne_separation(track: TruthTrack) -> float | None:
