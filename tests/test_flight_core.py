@@ -263,12 +263,12 @@ def test_the_daemon_and_the_evaluation_fly_the_same_tick(tmp_path, monkeypatch):
     assert any(not np.array_equal(a, b) for a, b in zip(busiest.commands, differs, strict=True) if a is not None)
 
 
-def corridor_core():
+def corridor_core(safety: SafetySection = SafetySection()):
     """A drone 1 m before a corridor 1 m wide (walls from x = 1 on, at y = +-0.5), flying towards it."""
     walls = [np.array([[1.0, 0.5], [9.0, 0.5], [9.0, 3.0], [1.0, 3.0]]), np.array([[1.0, -0.5], [9.0, -0.5],
              [9.0, -3.0], [1.0, -3.0]])]  # fmt: skip
     settings = flight_settings(
-        SETUP, MISSION.goal_line, FlightSection(autostart=True), SafetySection(), virtual_edges=polygon_edges(walls)
+        SETUP, MISSION.goal_line, FlightSection(autostart=True), safety, virtual_edges=polygon_edges(walls)
     )
     return FlightCore(settings, Fixed((0.5, 0.0, 0.0)), phase=Phase.MISSION)
 
@@ -286,3 +286,14 @@ def test_a_gap_too_narrow_for_the_position_uncertainty_ends_in_a_reported_hold_b
     why = [e.fields["why"] for e in tick.events if e.kind == "phase"][0]
     wide = re.match(r"passage ahead too narrow: ([\d.]+) m wide, 1.30 m needed with the position uncertainty", why)
     assert wide and 1.0 <= float(wide[1]) < 1.2, why  # (72 rays at 1 m see the entrance's corners to 0.15 m)
+
+
+def test_a_configured_position_sigma_replaces_the_autopilots_report():
+    """PX4 SIH reports 0.21 m with an estimate good to 0.05 m: told `position_sigma_m = 0.05` the drone flies the
+    1 m corridor; an autopilot reporting 0.05 m over a configured 0.2 m still holds before it."""
+    told = corridor_core(SafetySection(position_sigma_m=0.05))
+    tick = told.tick(TickInputs(0.0, 0.0, replace(vehicle(0.0), position_sigma=0.21)))
+    assert told.phase == Phase.MISSION and tick.command[0] > 0.0
+    careful = corridor_core(SafetySection(position_sigma_m=0.2))
+    careful.tick(TickInputs(0.0, 0.0, replace(vehicle(0.0), position_sigma=0.05)))
+    assert careful.phase == Phase.FAILSAFE

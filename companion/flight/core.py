@@ -186,7 +186,7 @@ class FlightCore:
             return Tick(None, self.heading, tuple(requests), verdicts, tuple(events), None, None, False)
         position = v.position
         points = self._points(inp.now, v, position)
-        obs = Observation(inp.t, position, v.velocity, inp.neighbours, points, v.position_sigma or 0.0)
+        obs = Observation(inp.t, position, v.velocity, inp.neighbours, points, self._position_sigma(v))
         if self.phase in (Phase.ASSEMBLING, Phase.MISSION):
             decision, decide_s = self._decide(obs, events)
         else:  # nothing uses a decision yet: no solve costs the autopilot CPU while it takes off on a shared core
@@ -346,6 +346,13 @@ class FlightCore:
         sigma = obs.position_sigma if obs.position_sigma > 0.0 else 0.0
         keep = s.radius + (env.obstacle_margin + env.sigma_k * sigma if env is not None else 0.0)
         return ahead.width, 2.0 * keep
+
+    def _position_sigma(self, v: VehicleState) -> float:
+        """The autopilot's reported position sigma, or the one `[safety] position_sigma_m` says to count on."""
+        env = self.settings.envelope
+        if env is not None and env.assumed_sigma is not None:
+            return env.assumed_sigma
+        return v.position_sigma or 0.0
 
     def _goal_reached(self, position: np.ndarray, obs: Observation) -> bool:
         """Past the line, and either every neighbour is too or this drone is well clear of it."""

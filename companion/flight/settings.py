@@ -61,6 +61,12 @@ class SafetySection(Strict):
         le=10.0,
         description="margins grow by this many sigmas of the autopilot's position estimate",
     )
+    position_sigma_m: float | None = Field(
+        default=None,
+        ge=0.0,
+        le=10.0,
+        description="the position 1-sigma to count on, m, in place of the autopilot's report (one known to misreport)",
+    )
     dead_time_s: float = Field(default=0.15, ge=0.0, le=5.0, description="a tick and the link")
     max_vertical_speed_mps: float = Field(default=1.5, gt=0.0, le=10.0)
     silent_growth_mps: float = Field(default=0.5, ge=0.0, le=20.0, description="a silent drone's disc grows so")
@@ -129,6 +135,7 @@ def safety_envelope(s: SafetySection, radius: float, response: VelocityResponse 
         response=response,
         dead_time=s.dead_time_s,
         sigma_k=s.position_sigma_k,
+        assumed_sigma=s.position_sigma_m,
         geofence=np.array(s.geofence, dtype=float) if s.geofence else None,
         altitude_band=(s.min_altitude_m, s.max_altitude_m),
         silent_growth=s.silent_growth_mps,

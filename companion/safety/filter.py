@@ -69,6 +69,7 @@ class SafetyEnvelope:
     response: VelocityResponse = PX4_DEFAULT  # the autopilot's velocity loop: how late a command takes hold
     dead_time: float = 0.15  # a tick and the link before a command acts, s
     sigma_k: float = 2.0  # margins grow by this many of the position estimate's reported sigmas
+    assumed_sigma: float | None = None  # the sigma to count on instead of the autopilot's report (one known wrong)
     geofence: np.ndarray | None = None  # (k, 2) ENU polygon the body stays inside
     altitude_band: tuple[float, float] | None = None  # (min, max) m
     silent_coast_s: float = 1.0

@@ -33,6 +33,7 @@ from companion.frames import GeoOrigin
 from companion.link.px4 import OFFBOARD_PORT_BASE
 from companion.scenario import Scenario
 from sim_bridge.sil.processes import ProcessGroup
+from sim_bridge.sim.estimate import SIH_EKF_POSITION_SIGMA_M
 
 ENV_DIR = "PX4_SITL_DIR"
 MODEL = "sihsim_quadx"
@@ -63,6 +64,13 @@ class Px4Setup:
     @property
     def etc(self) -> Path:
         return self.root / "etc"
+
+    @property
+    def assumed_sigma(self) -> float | None:
+        """The position sigma the companions count on (`[safety] position_sigma_m`): with the EKF2 settings, the
+        error SIH's estimate really has (its GPS claims 5 x its noise, and PX4 reports 0.21 m from that claim);
+        stock, what PX4 reports, which is near its real error there."""
+        return None if self.stock else SIH_EKF_POSITION_SIGMA_M
 
     def ekf2(self) -> str:
         """What the EKF2 noise parameters were, for people."""

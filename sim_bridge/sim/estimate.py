@@ -19,12 +19,16 @@ offset of the two origins removed: tests/test_estimate.py holds them against the
   tail heavier than a round error's; the direction is drawn per vehicle.
 - `rtk`: an RTK fix, centimetres (what the thesis' 1 m passages assume).
 - `ideal`: no error, for tests that check geometry only.
-`Reported` is what PX4 v1.16 says about that estimate on its onboard link: its EKF's covariance
+`Reported` is what the autopilot says about that estimate on its onboard link: its EKF's covariance
 (ODOMETRY, 30 Hz; ESTIMATOR_STATUS, 1 Hz) and the GNSS receiver's accuracies (GPS_RAW_INT).
 Measured on SIH in flight (takeoff, then offboard legs like the reference's): position sigma
-per axis 0.21 m with the EKF settings (its real per-axis rms error 0.05 m: conservative) and
-0.205 m stock (real 0.17 m); velocity sigma 0.17 m/s (real 0.09) and 0.10 m/s stock (real 0.26:
-overconfident). PX4 reports what its filter believes, not its error.
+per axis 0.21 m with the EKF settings (its real per-axis rms error 0.05 m) and 0.205 m stock
+(real 0.17 m); velocity sigma 0.17 m/s (real 0.09) and 0.10 m/s stock (real 0.26: overconfident).
+With the EKF settings the 0.21 m is SIH's own artefact: its simulated receiver claims accuracies
+about 5 x the noise it adds, and EKF2 takes the claim as its floor. `gps` therefore reports the
+sigma of its error (0.05 m), as a receiver that tells the truth would, and `swarm-sil --sitl px4`
+gives PX4 SIH's companions the same figure (sim_bridge/sil/px4_sitl.py); `gps-stock` reports what
+SIH stock reports, which is near its real error there.
 """
 
 from __future__ import annotations
@@ -79,6 +83,7 @@ class Grade:
 
 
 _NONE = AxisError(0.0, 0.0, 1.0)
+SIH_EKF_POSITION_SIGMA_M = 0.05  # PX4 SIH's real per-axis position error with the EKF settings (rms, measured)
 _SIH_GPS = {"gps_h_acc": 0.9, "gps_v_acc": 1.78, "gps_vel_acc": 0.4}  # SIH's receiver (SensorGpsSim), as PX4 relays it
 GRADES: dict[str, Grade] = {
     g.name: g
@@ -92,13 +97,14 @@ GRADES: dict[str, Grade] = {
             AxisError(0.02, 0.02, 1.0),
             Reported(0.02, 0.03, 0.03, 0.014, 0.02, 0.05),
         ),
-        # PX4 SIH with EKF2_GYR_NOISE 0.18, EKF2_ACC_NOISE 2.0; reported: what it said in flight there
+        # PX4 SIH with EKF2_GYR_NOISE 0.18, EKF2_ACC_NOISE 2.0; reported: its error's position sigma (SIH says
+        # 0.21 m, its receiver's inflated claim), the rest as it said in flight there
         Grade(
             "gps",
             AxisError(0.057, 0.11, 0.85),
             AxisError(0.047, 0.05, 0.85),
             AxisError(0.13, 0.107, 2.7),
-            Reported(0.21, 0.30, 0.167, **_SIH_GPS),
+            Reported(SIH_EKF_POSITION_SIGMA_M, 0.30, 0.167, **_SIH_GPS),
         ),
         # PX4 SIH with stock EKF2
         Grade(
