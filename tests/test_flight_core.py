@@ -263,12 +263,16 @@ def test_the_daemon_and_the_evaluation_fly_the_same_tick(tmp_path, monkeypatch):
     assert any(not np.array_equal(a, b) for a, b in zip(busiest.commands, differs, strict=True) if a is not None)
 
 
-def corridor_core(safety: SafetySection = SafetySection()):
+def corridor_core(safety: SafetySection | None = None):
     """A drone 1 m before a corridor 1 m wide (walls from x = 1 on, at y = +-0.5), flying towards it."""
     walls = [np.array([[1.0, 0.5], [9.0, 0.5], [9.0, 3.0], [1.0, 3.0]]), np.array([[1.0, -0.5], [9.0, -0.5],
              [9.0, -3.0], [1.0, -3.0]])]  # fmt: skip
     settings = flight_settings(
-        SETUP, MISSION.goal_line, FlightSection(autostart=True), safety, virtual_edges=polygon_edges(walls)
+        SETUP,
+        MISSION.goal_line,
+        FlightSection(autostart=True),
+        safety or SafetySection(),
+        virtual_edges=polygon_edges(walls),
     )
     return FlightCore(settings, Fixed((0.5, 0.0, 0.0)), phase=Phase.MISSION)
 
