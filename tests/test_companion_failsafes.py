@@ -18,6 +18,7 @@ import socket
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from companion.flight_records import read_flight_log
@@ -138,9 +139,9 @@ def test_companion_failsafes(tmp_path: Path) -> None:
     assert "geofence left" in why("geofence") and why("geofence").endswith(": hold")
     assert "battery" in why("battery") and why("battery").endswith(": land")
     ticks = [r for r in read_flight_log(logs["controller"]) if r["kind"] == "tick"]
-    assert any(
-        r.get("failsafe") == "controller failed or overran: braking" and r["cmd"] == [0.0, 0.0, 0.0] for r in ticks
-    )
+    braking = [r["cmd"] for r in ticks if r.get("failsafe") == "controller failed or overran: braking"]
+    # a stop, as PX4's loop needs it (the core's ResponseShaper adds (drag v - integrator) / kp: a few cm/s here)
+    assert braking and all(c is not None and float(np.linalg.norm(c)) < 0.2 for c in braking), braking
     assert "controller failing" in why("controller") and why("controller").endswith(": hold")
     assert "every neighbour lost" in why("pair-a")
     left = [r for r in read_flight_log(logs["pair-b"]) if r["kind"] == "command" and r["what"] == "hold on shutdown"]

@@ -258,7 +258,9 @@ def test_both_backends_check_and_place_what_the_autopilot_says_alike(backend: st
     autopilot = ScriptedAutopilot(port)
     try:
         autopilot.periodic.append(autopilot.attitude(math.pi / 2.0))  # heading east
-        s = wait_state(link, "the fix, heading east", lambda s: s.has_position and abs(s.yaw) < 1e-6, 15.0)
+        s = wait_state(  # (MAVSDK may pass the heartbeat's mode on after the first fix: under load, seen later)
+            link, "the fix, heading east, hold", lambda s: s.has_position and abs(s.yaw) < 1e-6 and s.mode_name, 15.0
+        )
         assert s.position is not None and np.allclose(s.position, [1.0, 2.0, 0.0], atol=0.02)
         assert (s.mode, s.mode_name, link.target_system) == (FlightMode.HOLD, "hold", 1)
         autopilot.periodic.pop()

@@ -163,7 +163,7 @@ class FlightCore:
         self._awaiting: tuple[int, Want] | None = None
         self._next_try = -math.inf
         self._takeoff_accepted = False
-        self._flew = False  # has flown the mission: once disarmed again, it stops publishing its state
+        self._was_armed = False  # once disarmed again (landed, crashed), it stops publishing its state
         self._anchor: np.ndarray | None = None  # where assembling holds
         self._shaper = ResponseShaper(settings.setup.response)  # PX4's velocity integrator, tracked
 
@@ -222,7 +222,7 @@ class FlightCore:
             self._shaper.sent(command, inp.now)
         elif self.phase in STREAMING:  # priming: hover in place until offboard is engaged
             command = np.zeros(3)
-        self._flew |= self.phase == Phase.MISSION
+        self._was_armed |= v.armed
         self.last = decision
         record = TickRecord(
             t=inp.t,
@@ -245,7 +245,9 @@ class FlightCore:
             points=len(points),
             diag=decision.diagnostics,
         )
-        publish = v.armed or not self._flew  # disarmed after flying (landed, crashed): out of the formation
+        # disarmed after being armed (landed, crashed, even before the mission: PX4 lands a drone that lost its
+        # GPS while climbing): out of the formation, not a partner left on the ground for the others to wait on
+        publish = v.armed or not self._was_armed
         return Tick(command, self.heading, tuple(requests), verdicts, tuple(events), decision, record, publish)
 
     # --- parts ------------------------------------------------------------------------
