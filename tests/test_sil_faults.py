@@ -23,6 +23,7 @@ from companion.scenario import SCENARIO_DIR
 
 FLIGHT_1, FLIGHT_2 = 11000, 12000  # this file owns UDP/TCP 11447..11600 and 12447..12600 (below the ephemeral range)
 # the bundled open field, with the goal line nearer: 19 m of mission instead of 25 (test time)
+# the faults come some 30 s after the operator's start: PX4's takeoffs (9-16 s) and assembling come first
 SCENARIO = (SCENARIO_DIR / "open-field.toml").read_text().replace("goal_line = 18.0", "goal_line = 12.0")
 
 
@@ -62,7 +63,7 @@ def events(metrics: dict, what: str, drone: int) -> list[dict]:
 
 @pytest.mark.timeout(300)
 def test_killed_companion_and_cut_link_rejoin_and_gps_loss_lands(tmp_path: Path) -> None:
-    m, why = fly(tmp_path, FLIGHT_1, ["kill@10+3:drone=2", "gps@10+10:drone=1", "mavlink@12+4:drone=0"])
+    m, why = fly(tmp_path, FLIGHT_1, ["kill@30+3:drone=2", "gps@30+10:drone=1", "mavlink@32+4:drone=0"])
     assert m["collisions"] == 0, why
     # the drones still flying reached the goal; the one without GPS is not expected there
     assert m["faults"]["flying"] == [0, 2, 3, 4] and m["faults"]["reached_goal_flying"] is True, why
@@ -101,11 +102,11 @@ def test_motor_loss_partition_liar_gust_and_bus_faults(tmp_path: Path) -> None:
         tmp_path,
         FLIGHT_2,
         [
-            "motor@12:drone=3,motor=1",
-            "partition@12+4:drone=4",
-            "liar@14+6:drone=2,offset=2",
-            "gust@8+6:speed=5,from_deg=0,turbulence=moderate",
-            "bus@8+24:delay_ms=150,loss=0.2",
+            "motor@32:drone=3,motor=1",
+            "partition@32+4:drone=4",
+            "liar@34+6:drone=2,offset=2",
+            "gust@28+6:speed=5,from_deg=0,turbulence=moderate",
+            "bus@28+24:delay_ms=150,loss=0.2",
         ],
     )
     assert m["collisions"] == 0, why

@@ -23,9 +23,15 @@ the companion sent and the velocity it reports. `ResponseShaper` keeps that sum 
 (drag v - i) / kp to every setpoint, which cancels the drag and the integrator in the equation
 above: what remains is (1 + kd) dv/dt = kp (c - v), a first-order lag of (1 + kd) / kp = 0.67 s
 after the delay. The safety filter's barriers count on that lag (`latency`); the evaluation's
-lagged plant is the unshaped model, so the shaping is tested too. (PRC sending v + latency u for
-its planned acceleration u, a lead, cut passage 1's formation error from 0.27-0.30 to 0.24-0.28 m
-on that plant but stalled 3 of 6 passage-2 flights at the choke, against none: it is not done.)
+lagged plant is the unshaped model, so the shaping is tested too.
+
+A controller whose plan wants its next velocity one plan step h on (PRC: h 0.3 s) gets only
+1 - e^(-h / lag) = 36 % of the change by then, and falls behind its plan: PRC alone went into
+the walls of passage 2 in 5 flights of 10. `shape(..., reach_s=h)` therefore leads the setpoint,
+after the safety filter has checked the velocity wanted: from v, c held for h gives
+c + (v - c) e^(-h / lag), so c = v + (wanted - v) / (1 - e^(-h / lag)). (Leading before the filter
+made the filter cut the led setpoint as if it were the velocity: drones pushed aside into the
+pockets at passage 2's choke, 7 flights of 10 stalled.)
 """
 
 from __future__ import annotations
@@ -102,14 +108,16 @@ class ResponseShaper:
         self.integral = np.zeros(2)
         self._last = None
 
-    def shape(self, command: np.ndarray, velocity: np.ndarray, now: float) -> np.ndarray:
-        """(3,) setpoint: `command` (3,) with (drag v - i) / kp added horizontally; the integral first takes in
-        the previous setpoint's effect up to `now`."""
+    def shape(self, command: np.ndarray, velocity: np.ndarray, now: float, reach_s: float | None = None) -> np.ndarray:
+        """(3,) setpoint: `command` (3,) led to be reached within `reach_s` (if given) and with (drag v - i) / kp
+        added horizontally; the integral first takes in the previous setpoint's effect up to `now`."""
         r, v = self.response, np.asarray(velocity, dtype=float)[:2]
         if self._last is not None:
             c, at = self._last
             self.integral = self.integral + r.ki * (c - v) * min(max(now - at, 0.0), 1.0)
         out = np.asarray(command, dtype=float).copy()
+        if reach_s is not None and reach_s > 0.0:
+            out[:2] = v + (out[:2] - v) / -np.expm1(-reach_s / r.lag)
         out[:2] += (r.drag * v - self.integral) / r.kp
         return out
 

@@ -81,6 +81,8 @@ class Decision:
     status: str = "ok"  # "ok", or why the command is a fallback
     solve_time_s: float = 0.0
     diagnostics: dict[str, float] = field(default_factory=dict)
+    # the velocity is wanted this soon, s (a plan's next step), not after the autopilot's lag; None: as it comes
+    reach_s: float | None = None
 
 
 @dataclass(frozen=True)

@@ -218,7 +218,10 @@ class FlightCore:
                 command = kept.velocity
                 self.interventions += kept.intervened
             # the setpoint PX4's loop needs to follow that one as a first-order lag (the filter counts on it)
-            command = bounded(self._shaper.shape(command, v.velocity, inp.now), s.max_speed, s.max_vertical_speed)
+            reach = decision.reach_s if self.phase == Phase.MISSION and action is None else None
+            command = bounded(
+                self._shaper.shape(command, v.velocity, inp.now, reach), s.max_speed, s.max_vertical_speed
+            )
             self._shaper.sent(command, inp.now)
         elif self.phase in STREAMING:  # priming: hover in place until offboard is engaged
             command = np.zeros(3)

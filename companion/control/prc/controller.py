@@ -456,6 +456,7 @@ class PrcController:
             status=status,
             solve_time_s=time.perf_counter() - t0,
             diagnostics=diag,
+            reach_s=self.params.step,  # the plan's velocity one step on, where the plan has it (response.py)
         )
 
     def _fallback(
