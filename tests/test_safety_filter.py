@@ -1,5 +1,6 @@
 """The safety filter between controller and link: closed loops on the harness' lagged plant
-(PX4-like velocity response) at the 10 Hz control rate, each commanding something unsafe."""
+(PX4's velocity loop, shaped by the core's `ResponseShaper`) at the 10 Hz control rate, each commanding
+something unsafe."""
 
 from __future__ import annotations
 
@@ -7,12 +8,21 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.control.response import ResponseShaper
 from companion.control.types import NeighbourState, Observation
 from companion.flight.settings import SafetySection
 from companion.geometry import polygon_edges, ray_distances
 from companion.safety.filter import SafetyEnvelope, SafetyFilter
 from companion.scenario import load_scenario
-from sim_bridge.eval.harness import PLANT_MAX_ACCEL_XY, PLANT_MAX_ACCEL_Z, PLANT_RESPONSE, Plant, fly, plant_step
+from sim_bridge.eval.harness import (
+    PLANT_MAX_ACCEL_XY,
+    PLANT_MAX_ACCEL_Z,
+    PLANT_RESPONSE,
+    Plant,
+    PointMasses,
+    fly,
+    plant_step,
+)
 
 ENV = SafetyEnvelope()
 DT, SUB = 0.1, 10
@@ -21,20 +31,23 @@ PASSAGE = load_scenario(Path(__file__).resolve().parent.parent / "configs" / "sc
 
 
 def _loop(pos, commands, seconds, observe, env=ENV, silent=()):
-    """Fly N drones each commanding `commands[i]` through the filter; returns the (T, N, 3) positions."""
+    """Fly N drones each commanding `commands[i]` through the filter; returns the (T, N, 3) positions.
+
+    Each command goes the way the flight core sends it: the filter, then the `ResponseShaper` that makes PX4's
+    loop the lag the filter counts on, then the harness' plant (PX4's loop after its delay)."""
     guard = SafetyFilter(env)
-    pos, vel = np.array(pos, dtype=float), np.zeros((len(pos), 3))
-    state = Plant(pos, vel, np.zeros_like(pos))
-    track = [pos.copy()]
+    plant = PointMasses(np.array(pos, dtype=float), DT, PLANT_RESPONSE, PLANT_MAX_ACCEL_XY, PLANT_MAX_ACCEL_Z, SUB, 0)
+    shapers = [ResponseShaper(PLANT_RESPONSE) for _ in pos]
     for k in range(int(seconds / DT)):
-        cmds = np.array(
-            [guard.apply(observe(k * DT, i, pos, vel), commands[i], silent).velocity for i in range(len(pos))]
-        )
-        for _ in range(SUB):
-            state = plant_step(state, cmds, DT / SUB, PLANT_RESPONSE, PLANT_MAX_ACCEL_XY, PLANT_MAX_ACCEL_Z)
-            pos, vel = state.pos, state.vel
-            track.append(pos.copy())
-    return np.array(track)
+        now, p, v = k * DT, plant.state.pos, plant.state.vel
+        cmds = []
+        for i, shaper in enumerate(shapers):
+            kept = guard.apply(observe(now, i, p, v), commands[i], silent).velocity
+            cmds.append(shaper.shape(kept, v[i], now))
+            shaper.sent(cmds[-1], now)
+        plant.setpoints(cmds, now)
+        plant.run_until(now + DT)
+    return np.array(plant.samples_p)
 
 
 def test_two_drones_commanded_head_on_at_2_mps_keep_the_minimum_separation():
