@@ -4,11 +4,11 @@ The controller's velocity command is replaced by the nearest horizontal velocity
 squares) that keeps every barrier: no pair of drones closes below the minimum separation,
 no range point comes within r + margin, the geofence keeps the body inside, and the speed
 limit holds. Each barrier with margin h > 0 allows an approach speed c(h) from which the
-drone still stops in time after the vehicle's response time tau, at the braking deceleration a:
-c tau + c^2 / (2 a) = h. A barrier already crossed (h < 0) asks for moving back out at -h / tau.
-tau is the autopilot's (`companion.control.response`: PX4's velocity loop, its drag and integrator
-cancelled by the core's `ResponseShaper`, leaves a lag of 0.67 s after a 0.15 s delay with PX4's
-defaults, where a first-order guess said 0.3 s).
+drone still stops in time: told to stop, the autopilot (`companion.control.response`: PX4's velocity
+loop, its drag and integrator cancelled by the core's `ResponseShaper`, a lag T of 0.67 s after a
+0.15 s delay with PX4's defaults) goes on for the delay and its lag sheds the rest, c tau in all with
+tau = delay + T; only above the speed a T whose lag deceleration c / T the braking limit a caps does
+(c - a T)^2 / (2 a) add. A barrier already crossed (h < 0) asks for moving back out at -h / tau.
 
 - The margins grow with the position uncertainty the autopilot reports (`Observation.position_sigma`):
   sigma_k sigma more from walls and the geofence, sigma_k sigma sqrt(2) more between two drones (the
@@ -93,10 +93,19 @@ class FilteredCommand:
         return bool(self.bound)
 
 
-def approach_speed(h: np.ndarray | float, brake: float, latency: float) -> np.ndarray:
-    """c(h): the speed towards a barrier h metres away that still stops before it (negative: move out)."""
+def approach_speed(h: np.ndarray | float, brake: float, latency: float, lag: float = 0.0) -> np.ndarray:
+    """c(h): the speed towards a barrier h metres away that still stops before it (negative: move out).
+
+    Told to stop, the vehicle goes on for the delay (latency - lag) and its first-order lag then sheds the speed
+    by itself: c latency in all, no braking phase on top. Only where the lag's first deceleration c / lag would
+    exceed `brake` (c above brake lag) does braking at `brake` add (c - brake lag)^2 / (2 brake). lag 0 is a pure
+    delay of `latency` then braking at `brake`: c latency + c^2 / (2 brake)."""
     h = np.asarray(h, dtype=float)
-    inside = brake * (np.sqrt(latency * latency + 2.0 * np.maximum(h, 0.0) / brake) - latency)
+    ahead = np.maximum(h, 0.0)
+    knee = brake * lag  # the fastest speed the lag sheds within the brake limit
+    beyond = np.maximum(ahead - latency * knee, 0.0)
+    fast = knee - brake * latency + np.sqrt((brake * latency) ** 2 + 2.0 * brake * beyond)
+    inside = np.where(ahead <= latency * knee, ahead / max(latency, 1e-3), fast)
     return np.where(h >= 0.0, inside, h / max(latency, 1e-3))
 
 
@@ -165,7 +174,7 @@ class SafetyFilter:
         def speed(n: np.ndarray, h: np.ndarray, v_other: np.ndarray) -> np.ndarray:
             """c for barriers along n with margins h, closing now at -n.(v_own - v_other)."""
             closing = -(n @ v_own) + n @ v_other
-            c = approach_speed(after_momentum(h, closing, env), env.brake_accel, env.latency)
+            c = approach_speed(after_momentum(h, closing, env), env.brake_accel, env.latency, env.response.lag)
             # closing faster than allowed (a gust, a lagging response): ask for as much less again
             return c - np.maximum(closing - c, 0.0)
 
