@@ -32,7 +32,7 @@ import math
 import os
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from multiprocessing import get_context
 
 import numpy as np
@@ -289,6 +289,8 @@ def fly(
     if seed is not None:
         scenario = with_seed(scenario, seed)
     setups = setups_for(scenario, dt)
+    if response is None:  # no autopilot loop: no drag or integrator for the cores' `ResponseShaper` to cancel
+        setups = [replace(s, response=replace(s.response, ki=0.0, drag=0.0)) for s in setups]
     cores = [
         FlightCore(eval_settings(scenario, s, safety), make_controller(controller, s, params), phase=Phase.MISSION)
         for s in setups
