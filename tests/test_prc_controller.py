@@ -202,3 +202,16 @@ def test_the_solve_starts_from_the_cheapest_candidate_and_never_ends_worse_than_
     assert res.ok and res.cost <= f0 + 1e-9
     alone = c.solver.solve(pvec, backwards)  # offered only a bad start, the answer is no worse than it
     assert alone.ok and alone.cost <= costs[0] + 1e-9
+
+
+def test_a_neighbour_its_companion_no_longer_flies_is_avoided_not_followed():
+    """PX4 SIH landing blind: the landing drone's estimate ran off backwards at 1.5 m/s, and the two drones in
+    formation with it followed it 100 m. One not cooperative (landing, holding, overridden) sets no slot."""
+    lost = replace(nb(1, (-6.0, 3.0, 5.0), velocity=(-1.5, 0.0, 0.0)), cooperative=False)
+    c = fresh()
+    for k in range(20):
+        t = 0.1 * k
+        d = c.decide(obs(position=(0.1 * k, 3.0, 5.0), velocity=(1.0, 0.0, 0.0), neighbours=[lost], t=t))
+    assert d.mode == "formation" and d.velocity[0] == pytest.approx(1.0, abs=0.05)  # flies on, alone
+    followed = replace(lost, cooperative=True)
+    assert fresh().decide(obs(velocity=(1.0, 0.0, 0.0), neighbours=[followed])).velocity[0] < 0.5  # (it would)

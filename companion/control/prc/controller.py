@@ -152,9 +152,9 @@ class PrcController:
         }
 
     # -- inputs ------------------------------------------------------------------------------
-    def _neighbours(self, obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    def _neighbours(self, obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
         """(m, P+1, 2) neighbours' positions at t + k h (k = 0..P), (m,) ids, (m,) tailgating flags, (m,)
-        their kappas; how many were dropped (`prediction.read_paths`)."""
+        their kappas, (m,) cooperative flags; how many were dropped (`prediction.read_paths`)."""
         P, h = self.params.horizon_steps, self.params.step
         others = [nb for nb in obs.neighbours if nb.drone_id != self.setup.drone_id]
         paths, keep, dropped = read_paths(others, obs.t + h * np.arange(P + 1), limit=1e6)
@@ -162,7 +162,8 @@ class PrcController:
         ids = np.array([int(nb.drone_id) for nb in kept], dtype=int)
         tail = np.array([nb.mode == "tailgating" for nb in kept], dtype=bool)
         kappas = np.array([float(nb.kappa) for nb in kept], dtype=float)
-        return paths[keep, :, :2], ids, tail, kappas, dropped
+        coop = np.array([nb.cooperative for nb in kept], dtype=bool)
+        return paths[keep, :, :2], ids, tail, kappas, coop, dropped
 
     @staticmethod
     def _points(obs: Observation) -> tuple[np.ndarray, int]:
@@ -267,12 +268,16 @@ class PrcController:
         dt = s.dt if self._last_t is None or not 0.0 < t - self._last_t < 1.0 else t - self._last_t
         self._last_t = t
 
-        nbr, ids, tail, kappas, dropped_nbrs = self._neighbours(obs)
+        nbr, ids, tail, kappas, coop, dropped_nbrs = self._neighbours(obs)
         pts, dropped_pts = self._points(obs)
 
         est = estimate_width(p, pts, self.u_ref, s.sensing_range, self.width_params)
         width = None if est is None else est.width
-        k_lead = leader_index(p, nbr[:, 0], self.u_ref) if len(ids) else None
+        # a drone its companion no longer flies (landing, holding, overridden) is avoided, never followed: its
+        # autopilot may be lost (PX4 SIH landing blind: its estimate ran off at 1.5 m/s, and the others with it)
+        flying = np.flatnonzero(coop)
+        k_in = leader_index(p, nbr[flying, 0], self.u_ref) if len(flying) else None
+        k_lead = int(flying[k_in]) if k_in is not None else None
         if prm.reconfigure:
             opening = self._blocked(p, pts)
             blocked = opening is not None
@@ -286,7 +291,7 @@ class PrcController:
             if mode == "formation" and prm.shared_kappa:
                 # each drone's own kappa would have the front, at a narrowing, shrink towards a rear
                 # still at full scale, so the rest held it back at the mouth (10 drones stalled there)
-                heard = kappas[~tail & np.isfinite(kappas)]
+                heard = kappas[coop & ~tail & np.isfinite(kappas)]
                 kappa = float(min(kappa, np.clip(heard, 0.0, 1.0).min(initial=1.0)))
         else:  # PFC: the width is only reported; self.reconf stays at formation, kappa 1 (the fallback reads it)
             opening, blocked, mode, kappa = None, False, "formation", 1.0
@@ -301,7 +306,7 @@ class PrcController:
             if mode == "formation":
                 # the formation is the drones flying it: one still in single file is not waited for (it
                 # follows its leader's speed, so a formation waiting for it would hold the whole file)
-                ok = (ids >= 0) & (ids < len(self.offsets)) & ~tail
+                ok = (ids >= 0) & (ids < len(self.offsets)) & ~tail & coop
                 c = formation_reference(
                     s.drone_id, np.zeros((int(ok.sum()), 2)), ids[ok], self.offsets, self.u_ref, kappa
                 )
