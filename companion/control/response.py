@@ -30,6 +30,7 @@ on that plant but stalled 3 of 6 passage-2 flights at the choke, against none: i
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -84,6 +85,8 @@ class VelocityResponse:
 
 
 PX4_DEFAULT = VelocityResponse()
+# A vehicle whose velocity is the setpoint at once (the evaluation's ideal plant): nothing to shape, no lag to count on.
+IMMEDIATE = VelocityResponse(kp=math.inf, ki=0.0, kd=0.0, drag=0.0, delay=0.0)
 
 
 class ResponseShaper:

@@ -32,14 +32,14 @@ import math
 import os
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from multiprocessing import get_context
 
 import numpy as np
 
 from companion.control.references import swarm_references
 from companion.control.registry import make_controller
-from companion.control.response import PX4_DEFAULT, VelocityResponse
+from companion.control.response import IMMEDIATE, PX4_DEFAULT, VelocityResponse
 from companion.control.types import ControllerSetup, controller_setup
 from companion.flight.core import Answer, FlightCore
 from companion.flight.lifecycle import Phase, Want
@@ -69,11 +69,14 @@ def with_seed(scenario: Scenario, seed: int) -> Scenario:
     return scenario.model_copy(update={"swarm": scenario.swarm.model_copy(update={"seed": seed})})
 
 
-def setups_for(scenario: Scenario, dt: float = 0.1) -> list[ControllerSetup]:
+def setups_for(scenario: Scenario, dt: float = 0.1, ideal: bool = False) -> list[ControllerSetup]:
+    """Every drone's setup; `ideal`: for the ideal plant, whose vehicles answer a setpoint at once, so the core
+    shapes nothing for PX4's integrator and drag (shaped, the ideal plant flew 2-3 times the command)."""
     n = scenario.swarm.drones
-    return [
+    setups = [
         controller_setup(i, n, scenario.mission, scenario.planned_formation(), scenario.vehicle, dt) for i in range(n)
     ]
+    return [replace(s, response=IMMEDIATE) for s in setups] if ideal else setups
 
 
 @dataclass
@@ -288,7 +291,7 @@ def fly(
     wall0 = time.perf_counter()
     if seed is not None:
         scenario = with_seed(scenario, seed)
-    setups = setups_for(scenario, dt)
+    setups = setups_for(scenario, dt, ideal=response is None)
     cores = [
         FlightCore(eval_settings(scenario, s, safety), make_controller(controller, s, params), phase=Phase.MISSION)
         for s in setups
