@@ -107,8 +107,12 @@ def test_the_table_is_recomputed_from_the_flights(grid):
         ok = [r for r in rs if r["success"] == "True"]
         assert int(cell["flights"]) == len(rs) and int(cell["successes"]) == len(ok) and cell["drones"] == "5"
         assert float(cell["success_rate"]) == len(ok) / len(rs)
-        for key in evaluate.MEAN_KEYS:
-            assert float(cell[key]) == pytest.approx(sum(float(r[key]) for r in rs) / len(rs), rel=1e-12), key
+        for key in evaluate.MEAN_KEYS:  # over the flights where the metric is defined; none: the cell is empty too
+            defined = [float(r[key]) for r in rs if r[key] != ""]
+            if not defined:
+                assert cell[key] == "", key
+                continue
+            assert float(cell[key]) == pytest.approx(sum(defined) / len(defined), rel=1e-12), key
         assert float(cell["travel_time_s"]) == pytest.approx(sum(float(r["travel_time_s"]) for r in ok) / len(ok))
         for key in ("min_separation_m", "min_obstacle_clearance_m"):
             assert float(cell[key]) == min(float(r[key]) for r in rs), key
