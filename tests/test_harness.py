@@ -57,6 +57,20 @@ def test_plant_follows_the_identified_px4_response_and_bounds_the_acceleration()
     assert np.array_equal(ideal.vel, np.ones((1, 3))) and np.allclose(ideal.pos, 0.1)
 
 
+def test_the_velocity_loop_flies_on_the_estimate_as_px4_does():
+    """PX4 holds its estimated velocity at the setpoint: told 1 m/s east with an estimate 0.1 m/s fast, the
+    vehicle settles at 0.9 m/s (and the core's copy of PX4's integrator, summed from the reports, stays PX4's)."""
+
+    class Fast:
+        velocity = np.array([0.1, 0.0, 0.0])
+
+    plant = PointMasses(np.zeros((1, 3)), 0.1, PLANT_RESPONSE, 3.0, 4.0, 5, 0, errors=[Fast()])
+    plant.setpoints([np.array([1.0, 0.0, 0.0])], 0.0)
+    for k in range(400):  # 40 s: the slow integrator pole (~0.15 /s) settles
+        plant.run_until(0.1 * (k + 1))
+    assert plant.state.vel[0] == pytest.approx([0.9, 0.0, 0.0], abs=0.01)
+
+
 def test_erc_in_the_open_reaches_the_goal_and_the_metrics_agree_with_the_track(open_flight):
     f, sc = open_flight, open_flight.scenario
     m = f.metrics()

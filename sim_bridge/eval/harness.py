@@ -7,7 +7,8 @@ as the multi-process SIL, at a fraction of its cost.
 
 - Plant: per drone a point mass flown by the identified response of PX4's velocity loop
   (`companion.control.response`: PX4 v1.16's PID gains against SIH's linear drag, the
-  integrator state per axis, its delay; the vertical axis with MPC_Z_VEL_*_ACC), horizontal /
+  integrator state per axis, its delay; the vertical axis with MPC_Z_VEL_*_ACC; the PID on the
+  velocity the vehicle reports, its estimate, as PX4's closes on its EKF's), horizontal /
   vertical acceleration bounded, integrated in `substeps` per control period; `response =
   None` is the ideal plant (velocity = command at once, no acceleration bound). The drones start in the air, in the mission; a drone its core
   hands to the autopilot (a failsafe, the goal's hold) brakes to a hover.
@@ -46,7 +47,7 @@ from companion.flight.lifecycle import Phase, Want
 from companion.flight.settings import FlightSection, FlightSettings, SafetySection, flight_settings
 from companion.flight.state import FlightMode, VehicleState
 from companion.scenario import Scenario, load_scenario
-from sim_bridge.eval.loop import STALL_MARGIN_M, STALL_WINDOW_S, StallWatch, SwarmRun, fly_loop
+from sim_bridge.eval.loop import STALL_MARGIN_M, STALL_WINDOW_S, StallWatch, SwarmRun, estimate_errors, fly_loop
 from sim_bridge.scoring.metrics import (
     STEADY_REFORM_S,
     STEADY_SETTLE_S,
@@ -57,6 +58,7 @@ from sim_bridge.scoring.metrics import (
     score,
 )
 from sim_bridge.scoring.truth import TruthTrack
+from sim_bridge.sim.estimate import EstimateError
 
 PLANT_RESPONSE = PX4_DEFAULT  # the lagged plant's horizontal axes
 PLANT_RESPONSE_Z = VelocityResponse(kp=4.0, ki=2.0, kd=0.0)  # MPC_Z_VEL_P_ACC / _I_ / _D_ on SIH's drag
@@ -222,8 +224,10 @@ class PointMasses:
         a_z: float,
         substeps: int,
         delay: int,
+        errors: list[EstimateError] | None = None,
     ):
         n = len(start)
+        self.errors = errors  # the vehicles' estimate errors, which their velocity loops fly on
         self.state = Plant(start.astype(float), np.zeros((n, 3)), np.zeros((n, 3)))
         self.modes = [FlightMode.OFFBOARD] * n
         self.h, self.substeps = dt / substeps, substeps
@@ -256,10 +260,11 @@ class PointMasses:
         self._applied = self._pending.popleft() if len(self._pending) > self.delay else np.zeros_like(cmds)
 
     def run_until(self, t: float) -> None:
+        vel_error = None if self.errors is None else np.array([e.velocity for e in self.errors])  # steps per tick
         for _ in range(self.substeps):
             self._lag.append(self._applied)
             cmd = self._lag.popleft()
-            self.state = plant_step(self.state, cmd, self.h, self.response, self.a_xy, self.a_z)
+            self.state = plant_step(self.state, cmd, self.h, self.response, self.a_xy, self.a_z, vel_error)
             self.samples_p.append(self.state.pos)
             self.samples_v.append(self.state.vel)
 
@@ -298,7 +303,8 @@ def fly(
     ]
     n = len(cores)
     start = np.column_stack([scenario.start_positions(), np.full(n, scenario.mission.altitude)])
-    plant = PointMasses(start, dt, response, max_accel, max_accel_z, substeps, command_delay)
+    errors = estimate_errors(scenario, n)
+    plant = PointMasses(start, dt, response, max_accel, max_accel_z, substeps, command_delay, errors)
     run = fly_loop(
         scenario,
         cores,
@@ -311,6 +317,7 @@ def fly(
         time_limit=scenario.mission.timeout_s if time_limit is None else time_limit,
         goal_margin_s=goal_margin_s,
         stall=StallWatch(scenario.mission.u_ref, stall_window_s, stall_margin_m),
+        errors=errors,
     )
     K = len(run.t)
     S = (K - 1) * substeps + 1
@@ -325,15 +332,23 @@ def fly(
 
 
 def plant_step(
-    state: Plant, cmd: np.ndarray, h: float, response: VelocityResponse | None, a_xy: float, a_z: float
+    state: Plant,
+    cmd: np.ndarray,
+    h: float,
+    response: VelocityResponse | None,
+    a_xy: float,
+    a_z: float,
+    vel_error: np.ndarray | None = None,
 ) -> Plant:
     """The point masses h s later, their autopilots flying `cmd` (constant acceleration over h); no response:
-    velocity = command."""
+    velocity = command. `vel_error` (N, 3): the estimate's velocity error; PX4's velocity PID closes on its
+    estimate (what it reports, and what the core's copy of its integrator sums), the drag acts on the truth."""
     if response is None:
         return Plant(state.pos + cmd * h, cmd.copy(), state.integ)
+    sensed = state.vel if vel_error is None else state.vel + vel_error
     acc, integ = np.empty_like(cmd), np.empty_like(cmd)
     for axes, r in ((slice(0, 2), response), (slice(2, 3), PLANT_RESPONSE_Z)):
-        err = cmd[:, axes] - state.vel[:, axes]
+        err = cmd[:, axes] - sensed[:, axes]
         acc[:, axes] = (r.kp * err + state.integ[:, axes] - r.drag * state.vel[:, axes]) / (1.0 + r.kd)
         integ[:, axes] = state.integ[:, axes] + r.ki * err * h
     norm = np.hypot(acc[:, 0], acc[:, 1])

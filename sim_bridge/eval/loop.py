@@ -145,6 +145,12 @@ def reported(truth: VehicleState, error: EstimateError) -> VehicleState:
     )
 
 
+def estimate_errors(scenario: Scenario, n: int) -> list[EstimateError]:
+    """The n vehicles' estimate errors at the scenario's grade, vehicle i seeded (swarm.seed, i) as swarm-sim's."""
+    grade = GRADES[scenario.positioning.grade]
+    return [EstimateError(grade, (scenario.swarm.seed, i)) for i in range(n)]
+
+
 def fly_loop(
     scenario: Scenario,
     cores: list[FlightCore],
@@ -159,8 +165,10 @@ def fly_loop(
     goal_margin_s: float = 0.5,
     stall: StallWatch,
     start_limit_s: float = START_LIMIT_S,
+    errors: list[EstimateError] | None = None,
 ) -> SwarmRun:
-    """Fly until the flight ends (see the module docstring); the plant keeps its own truth."""
+    """Fly until the flight ends (see the module docstring); the plant keeps its own truth. `errors`: the
+    vehicles' estimate errors, when the plant's autopilots fly on them too (default: `estimate_errors`)."""
     n = len(cores)
     u_ref, goal = scenario.mission.u_ref, scenario.mission.goal_line
     edges = polygon_edges(scenario.polygons())
@@ -173,8 +181,7 @@ def fly_loop(
     events: list[list[Event]] = [[] for _ in range(n)]
     mission_start: float | None = None
     crossed: float | None = None
-    grade = GRADES[scenario.positioning.grade]
-    errors = [EstimateError(grade, (scenario.swarm.seed, i)) for i in range(n)]  # as swarm-sim seeds its vehicles
+    errors = estimate_errors(scenario, n) if errors is None else errors
     k = 0
     while True:
         now = k * dt
