@@ -112,4 +112,5 @@ def test_open_field_flies_the_v_without_collision():
     assert f.open_field_mask().sum() >= 50
     assert f.open_field_formation_error() < 0.1
     assert np.all(f.statuses == "ok") and np.all(f.modes == "formation")
-    assert np.linalg.norm(f.commands, axis=2).max() <= OPEN_V.vehicle.max_speed + 1e-9
+    # the vehicles keep the speed bound (the setpoints sent carry the core's shaping for PX4's integrator and drag)
+    assert np.linalg.norm(f.track.velocity, axis=2).max() <= OPEN_V.vehicle.max_speed
