@@ -64,9 +64,13 @@ def test_alone_in_open_field_it_migrates_and_holds_altitude():
     assert far.velocity[2] == pytest.approx(1.0)  # |vz| bounded
 
 
-def test_acceleration_is_bounded_from_rest():
+def test_the_command_asks_the_lagging_vehicle_for_at_most_u_max():
+    """The autopilot follows a command as a first-order lag: a step of u_max * lag starts it at u_max."""
+    lag = SETUP.response.lag
     d = ErcController(SETUP).decide(obs())
-    assert np.linalg.norm(d.velocity[:2]) <= SETUP.max_accel * 0.4 + 1e-9
+    assert np.linalg.norm(d.velocity[:2]) <= SETUP.max_accel * max(SETUP.dt, lag) + 1e-9
+    back = ErcController(SETUP).decide(obs(velocity=(-1.0, 0.0, 0.0)))  # flying backwards: v_des is 2 m/s away
+    assert np.linalg.norm(back.velocity[:2] - [-1.0, 0.0]) == pytest.approx(SETUP.max_accel * lag)
 
 
 def test_a_close_wall_pushes_away():

@@ -77,7 +77,7 @@ def test_a_close_wall_pushes_away():
 def test_bounded_from_rest():
     setup = SETUPS[LEADER]
     d = VshapeController(setup).decide(obs(neighbours=[nb(FOLLOWER.drone_id, (0.0, 3.3, 5.0))]))
-    assert np.linalg.norm(d.velocity[:2]) <= setup.max_accel * 0.4 + 1e-9
+    assert np.linalg.norm(d.velocity[:2]) <= setup.max_accel * max(setup.dt, setup.response.lag) + 1e-9
     assert np.linalg.norm(d.velocity) <= setup.max_speed + 1e-9
 
 

@@ -17,6 +17,7 @@ import numpy as np
 from pydantic import Field
 
 from companion.control.prediction import read_paths
+from companion.control.response import VelocityResponse
 from companion.control.types import Decision, Mode, Observation
 from companion.settings import Strict
 
@@ -181,10 +182,16 @@ class BehaviourTuning(AltitudeHold):
     contact_band: float = Field(
         default=0.1, ge=0.0, description="obstacle contact = mean of returns this close to the nearest, m"
     )
-    response_time: float = Field(default=0.3, ge=0.0, description="autopilot velocity time constant, s")
+    response_time: float | None = Field(
+        default=None, ge=0.0, description="autopilot velocity time constant, s (None: the setup's response lag)"
+    )
     lead_time: float = Field(default=0.4, ge=0.0, le=2.0, description="behaviours act on positions this far ahead, s")
     horizon_steps: int = Field(default=15, ge=1, le=200, description="predicted trajectory length")
     horizon_dt: float = Field(default=0.1, gt=0.0, description="predicted trajectory step, s")
+
+    def lag(self, response: VelocityResponse) -> float:
+        """The velocity time constant the acceleration cut counts on, s: as set, else the identified response's."""
+        return response.lag if self.response_time is None else self.response_time
 
     def alert_radii(self, radius: float, sensing_range: float) -> tuple[float, float]:
         """(obstacle, drone) alert radii r_a, m; ValueError past the sensing radius (r_a <= r_s, both chapters)."""

@@ -30,10 +30,11 @@ form then comes from chapter 4 or the authors' code (duynamrcv/erc), as said.
 
 Where we deviate, and why: the same behaviours must fly a lagging autopilot at 10 Hz with
 0.1-0.2 s of link latency (the authors' plant is ideal, at 20 Hz).
-- Lead: behaviours act on where things will be in lead_time (0.4 s ~ autopilot response +
-  latency): formation and tailgating errors use p + lead v and the neighbours' shared
-  predictions; repulsion uses the closest approach within lead_time. Without it the steep
-  repulsion bounced drones off the 1 m passage walls.
+- Lead: behaviours act on where things will be in lead_time (0.4 s; the response's full 0.82 s
+  latency took the V-shape's open-field error from 0.075 to 0.142 m, seed 2): formation and
+  tailgating errors use p + lead v and the neighbours' shared predictions; repulsion uses the
+  closest approach within lead_time. Without it the steep repulsion bounced drones off the 1 m
+  passage walls.
 - Softer repulsion (k_o 0.4, k_i 0.5; the authors' 8): their profile is ~170 /s stiff in the
   middle of a 1 m passage, far past what a 10 Hz loop holds; ours is ~9 /s there and still
   > 3 m/s at 0.1 m from contact. Drone alert radius 4r, not the chapter's 3r: 3r (seeds 1-10,
@@ -57,10 +58,13 @@ Where we deviate, and why: the same behaviours must fly a lagging autopilot at 1
   (the authors' 1 oscillates with the lag).
 - Events are filtered (`reconfiguration.py`): single file is left only after 0.5 s above
   lambda r + 0.4 m, kappa grows at no more than 0.5 /s.
-- The acceleration cut is over max(tau, response_time), not tau: the autopilot closes the
-  gap to the command in about response_time (0.3 s), so the vehicle accelerates at up to
-  u_max; cut at u_max tau from a lagging measured velocity it gets a third of that (passage 2,
-  seeds 1-10: 7/10, three wall contacts). The speed is cut after the climb rate.
+- The acceleration cut is over max(tau, lag), not tau: the autopilot follows the command as a
+  first-order lag (`ControllerSetup.response.lag`, 0.67 s with PX4's defaults once the core has
+  shaped it), so a step of u_max lag starts the vehicle at u_max; cut at u_max tau from a lagging
+  measured velocity it gets a fraction of that (passage 2, seeds 1-10, a 0.3 s lag: 7/10, three
+  wall contacts). A fixed 0.3 s on the 0.67 s response left the vehicle 0.9 m/s^2 and the single
+  file's gaps 0.13-0.21 m off d_ref over seeds 1-5 (0.10-0.18 m with the lag). The speed is cut
+  after the climb rate.
 Altitude is held with a bounded P term; yaw is not an output (DESIGN.md section 2).
 """
 
@@ -158,7 +162,7 @@ class ErcController:
         v_des = s.v_ref * self.u_ref + v_shape + v_col + v_obs  # eq. 3.15
 
         vz = prm.climb_rate(s.altitude, float(see.pos3[2]), s.max_speed)
-        cmd = bounded_command(v_des, see.v, vz, dt, prm.response_time, s.max_speed, s.max_accel)
+        cmd = bounded_command(v_des, see.v, vz, dt, prm.lag(s.response), s.max_speed, s.max_accel)
         diag = see.diagnostics(v_obs, v_col) | {
             "width": -1.0 if est is None else est.width,
             "leader_id": float(leader),

@@ -6,7 +6,8 @@ Each drone sums behaviours (thesis eq. 2.11) into a desired horizontal velocity,
     v_r = sum over j in the same wing of k_r |d_ij - |p_ij||^beta_r sgn(d_ij - |p_ij|) p_ij/|p_ij|  (eq. 2.10)
     v_c = short-range repulsion from every drone (eq. 2.9's role; see below)
     v_o = repulsion from the nearest point of each sensed obstacle               (eqs. 2.7-2.8)
-then the change from the measured velocity is cut (u_max) and the speed at v_max, as in ERC.
+then the change from the measured velocity is cut (u_max over the autopilot's lag) and the speed at
+v_max, as in ERC.
 
 The V comes from the swarm's slots, so any shape flies (with shape "v" it is the
 thesis' V): p_d_i = p_l + (delta_i - delta_l) in ENU, d_ij = |delta_i - delta_j|.
@@ -160,7 +161,7 @@ class VshapeController:
         v_des = v_des + v_rec + v_col + v_obs
 
         vz = prm.climb_rate(s.altitude, float(see.pos3[2]), s.max_speed)
-        cmd = bounded_command(v_des, see.v, vz, dt, prm.response_time, s.max_speed, s.max_accel)
+        cmd = bounded_command(v_des, see.v, vz, dt, prm.lag(s.response), s.max_speed, s.max_accel)
         diag = see.diagnostics(v_obs, v_col) | {
             "leader_id": float(self.leader),
             "hears_leader": float(hears_leader),
