@@ -36,6 +36,7 @@ pockets at passage 2's choke, 7 flights of 10 stalled.)
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -90,6 +91,8 @@ class VelocityResponse:
 
 
 PX4_DEFAULT = VelocityResponse()
+# A vehicle whose velocity is the setpoint at once (the evaluation's ideal plant): nothing to shape, no lag to count on.
+IMMEDIATE = VelocityResponse(kp=math.inf, ki=0.0, kd=0.0, drag=0.0, delay=0.0)
 
 
 class ResponseShaper:
@@ -116,7 +119,7 @@ class ResponseShaper:
             c, at = self._last
             self.integral = self.integral + r.ki * (c - v) * min(max(now - at, 0.0), 1.0)
         out = np.asarray(command, dtype=float).copy()
-        if reach_s is not None and reach_s > 0.0:
+        if reach_s is not None and reach_s > 0.0 and r.lag > 0.0:
             out[:2] = v + (out[:2] - v) / -np.expm1(-reach_s / r.lag)
         out[:2] += (r.drag * v - self.integral) / r.kp
         return out
