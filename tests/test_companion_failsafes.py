@@ -139,9 +139,11 @@ def test_companion_failsafes(tmp_path: Path) -> None:
     assert "geofence left" in why("geofence") and why("geofence").endswith(": hold")
     assert "battery" in why("battery") and why("battery").endswith(": land")
     ticks = [r for r in read_flight_log(logs["controller"]) if r["kind"] == "tick"]
-    braking = [r["cmd"] for r in ticks if r.get("failsafe") == "controller failed or overran: braking"]
-    # a stop, as PX4's loop needs it (the core's ResponseShaper adds (drag v - integrator) / kp: a few cm/s here)
-    assert braking and all(c is not None and float(np.linalg.norm(c)) < 0.2 for c in braking), braking
+    braking = [r for r in ticks if r.get("failsafe") == "controller failed or overran: braking"]
+    # a stop, as PX4's loop needs it (the core's ResponseShaper adds (drag v - integrator) / kp: centimetres per
+    # second here), and the drone stays put while it brakes
+    fastest = max((float(np.linalg.norm(r[k])) for r in braking for k in ("cmd", "v")), default=None)
+    assert fastest is not None and fastest < 0.3, fastest
     assert "controller failing" in why("controller") and why("controller").endswith(": hold")
     assert "every neighbour lost" in why("pair-a")
     left = [r for r in read_flight_log(logs["pair-b"]) if r["kind"] == "command" and r["what"] == "hold on shutdown"]

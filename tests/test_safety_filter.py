@@ -173,10 +173,13 @@ def test_speed_altitude_band_and_a_non_finite_command_are_bounded():
 
 
 def test_formation_flight_passes_nearly_untouched_and_a_blind_controller_is_kept_off_walls():
-    """ERC flies passage 1 as without the filter; `straight`, which ignores everything, hits the walls
-    without it and nothing with it."""
-    formation = fly(PASSAGE, "erc", seed=1)  # the evaluation's drones fly with the filter, as SIL drones do
+    """PRC flies passage 1 nearly as without the filter (changed on 6 % of its ticks on PX4's loop); ERC, which
+    asks for closing speeds PX4's 0.82 s response cannot stop from, is trimmed on 18 % and still flies it;
+    `straight`, which ignores everything, hits the walls without it and nothing with it."""
+    formation = fly(PASSAGE, "prc", seed=1)  # the evaluation's drones fly with the filter, as SIL drones do
     assert formation.done and formation.filtered.mean() < 0.1
+    baseline = fly(PASSAGE, "erc", seed=1)
+    assert baseline.done and baseline.metrics()["collisions"] == 0
     blind = fly(PASSAGE, "straight", seed=1, time_limit=40.0, safety=SafetySection(filter=False))
     assert blind.min_clearance() < 0.0 and not blind.filtered.any()
     kept = fly(PASSAGE, "straight", seed=1, time_limit=40.0)

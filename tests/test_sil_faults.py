@@ -22,9 +22,9 @@ from companion.flight_records import read_flight_log
 from companion.scenario import SCENARIO_DIR
 
 FLIGHT_1, FLIGHT_2 = 11000, 12000  # this file owns UDP/TCP 11447..11600 and 12447..12600 (below the ephemeral range)
-# the bundled open field, with the goal line nearer: 19 m of mission instead of 25 (test time)
-# the faults come some 30 s after the operator's start: PX4's takeoffs (9-16 s) and assembling come first
-SCENARIO = (SCENARIO_DIR / "open-field.toml").read_text().replace("goal_line = 18.0", "goal_line = 12.0")
+# the bundled open field (25 m of mission); the faults come some 30 s after the operator's start, when PX4's
+# takeoffs (9-16 s) and assembling are over, and leave a killed or cut-off drone the time to rejoin before the goal
+SCENARIO = (SCENARIO_DIR / "open-field.toml").read_text()
 
 
 def fly(out: Path, base: int, faults: list[str]) -> tuple[dict, str]:
