@@ -52,6 +52,8 @@ sensing_range = 3.0
 [swarm]
 drones = 2
 start_positions = {[list(s) for s in STARTS]}
+[positioning]
+grade = "ideal"  # where the vehicle is, exactly: the frames are under test here (test_link_accuracy: the error)
 [[obstacles]]
 polygon = {EAST_WALL}
 [[obstacles]]
@@ -90,6 +92,12 @@ def assert_matches_truth(state: VehicleState, at: float, truth_log: Path, tolera
     assert state.position is not None
     where = np.array([truth["x"], truth["y"], truth["z"]])
     assert np.linalg.norm(state.position - where) < tolerance_m, f"link says {state.position}, truth {where}"
+
+
+def answering(s: VehicleState) -> bool:
+    """Moving along VELOCITY_ENU at 63 % of it or more, and not across it."""
+    along = s.velocity @ VELOCITY_ENU / np.linalg.norm(VELOCITY_ENU)
+    return along > 0.63 * np.linalg.norm(VELOCITY_ENU) and np.linalg.norm(s.velocity) - along < 0.1
 
 
 def at_takeoff_height(s: VehicleState) -> bool:
@@ -179,7 +187,7 @@ def test_vehicle_state_is_the_simulators_truth_in_the_shared_frame(
             time.sleep(1.0)  # PX4 enters offboard only on a setpoint stream
             enter(link, FlightMode.OFFBOARD, names[FlightMode.OFFBOARD])
             stream.velocity = VELOCITY_ENU  # ArduPilot flies it once its takeoff is complete
-            moving = wait_state(link, "the velocity", lambda s: np.linalg.norm(s.velocity - VELOCITY_ENU) < 0.1, 8.0)
+            moving = wait_state(link, "the velocity answered", answering, 8.0)  # PX4's loop: 63 % in about 1 s
             truth = truth_at(truth_log, time.time())
             assert np.linalg.norm(moving.velocity - [truth["vx"], truth["vy"], truth["vz"]]) < 0.15
             time.sleep(1.5)
@@ -250,7 +258,9 @@ def test_both_backends_check_and_place_what_the_autopilot_says_alike(backend: st
     autopilot = ScriptedAutopilot(port)
     try:
         autopilot.periodic.append(autopilot.attitude(math.pi / 2.0))  # heading east
-        s = wait_state(link, "the fix, heading east", lambda s: s.has_position and abs(s.yaw) < 1e-6, 15.0)
+        s = wait_state(  # (MAVSDK may pass the heartbeat's mode on after the first fix: under load, seen later)
+            link, "the fix, heading east, hold", lambda s: s.has_position and abs(s.yaw) < 1e-6 and s.mode_name, 15.0
+        )
         assert s.position is not None and np.allclose(s.position, [1.0, 2.0, 0.0], atol=0.02)
         assert (s.mode, s.mode_name, link.target_system) == (FlightMode.HOLD, "hold", 1)
         autopilot.periodic.pop()
@@ -280,9 +290,28 @@ def test_both_backends_check_and_place_what_the_autopilot_says_alike(backend: st
         s = wait_state(link, "the next scan", lambda s: s.obstacle is not scan, 3.0)
         assert s.obstacle is not None and len(s.obstacle.ranges) == 0
         assert link.counters() == LinkCounters(rejected=3)
+
+        # the estimate's accuracy: ODOMETRY's variances, ESTIMATOR_STATUS's eph; NaN or negative dropped, counted
+        autopilot.send(odometry(autopilot.enc, 0.04, 0.05))
+        s = wait_state(link, "the odometry's sigma", lambda s: s.position_sigma is not None, 3.0)
+        assert s.position_sigma == pytest.approx(math.sqrt(0.045))
+        autopilot.send(odometry(autopilot.enc, math.nan, 0.05), autopilot.enc.estimator_status_encode(
+            0, 1023, 0, 0, 0, 0, 0, math.nan, -1.0, 0.3))  # fmt: skip
+        wait_state(link, "two more rejections", lambda _: link.counters().rejected == 5, 3.0)
+        assert link.state().position_sigma == pytest.approx(math.sqrt(0.045))
+        autopilot.send(autopilot.enc.estimator_status_encode(0, 1023, 0, 0, 0, 0, 0, math.nan, 0.3, 0.3))
+        s = wait_state(link, "the eph", lambda s: abs(s.position_sigma - 0.3 / math.sqrt(2.0)) < 1e-6, 3.0)
+        assert link.counters() == LinkCounters(rejected=5)
     finally:
         autopilot.close()
         link.close()
+
+
+def odometry(enc, var_north: float, var_east: float):
+    """PX4's ODOMETRY: its EKF's variances on the pose covariance's diagonal, NaN elsewhere."""
+    pose = [math.nan] * 21
+    pose[0], pose[6], pose[11] = var_north, var_east, 0.09
+    return enc.odometry_encode(0, 1, 1, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, pose, [math.nan] * 21)
 
 
 @pytest.mark.parametrize("dialect", [px4.DIALECT, ardupilot.DIALECT], ids=lambda d: d.name)

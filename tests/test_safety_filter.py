@@ -1,5 +1,6 @@
 """The safety filter between controller and link: closed loops on the harness' lagged plant
-(PX4-like velocity response) at the 10 Hz control rate, each commanding something unsafe."""
+(PX4's velocity loop, shaped by the core's `ResponseShaper`) at the 10 Hz control rate, each commanding
+something unsafe."""
 
 from __future__ import annotations
 
@@ -7,12 +8,21 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.control.response import ResponseShaper
 from companion.control.types import NeighbourState, Observation
 from companion.flight.settings import SafetySection
 from companion.geometry import polygon_edges, ray_distances
 from companion.safety.filter import SafetyEnvelope, SafetyFilter
 from companion.scenario import load_scenario
-from sim_bridge.eval.harness import PLANT_MAX_ACCEL_XY, PLANT_MAX_ACCEL_Z, PLANT_TAU, fly, plant_step
+from sim_bridge.eval.harness import (
+    PLANT_MAX_ACCEL_XY,
+    PLANT_MAX_ACCEL_Z,
+    PLANT_RESPONSE,
+    Plant,
+    PointMasses,
+    fly,
+    plant_step,
+)
 
 ENV = SafetyEnvelope()
 DT, SUB = 0.1, 10
@@ -21,18 +31,23 @@ PASSAGE = load_scenario(Path(__file__).resolve().parent.parent / "configs" / "sc
 
 
 def _loop(pos, commands, seconds, observe, env=ENV, silent=()):
-    """Fly N drones each commanding `commands[i]` through the filter; returns the (T, N, 3) positions."""
+    """Fly N drones each commanding `commands[i]` through the filter; returns the (T, N, 3) positions.
+
+    Each command goes the way the flight core sends it: the filter, then the `ResponseShaper` that makes PX4's
+    loop the lag the filter counts on, then the harness' plant (PX4's loop after its delay)."""
     guard = SafetyFilter(env)
-    pos, vel = np.array(pos, dtype=float), np.zeros((len(pos), 3))
-    track = [pos.copy()]
+    plant = PointMasses(np.array(pos, dtype=float), DT, PLANT_RESPONSE, PLANT_MAX_ACCEL_XY, PLANT_MAX_ACCEL_Z, SUB, 0)
+    shapers = [ResponseShaper(PLANT_RESPONSE) for _ in pos]
     for k in range(int(seconds / DT)):
-        cmds = np.array(
-            [guard.apply(observe(k * DT, i, pos, vel), commands[i], silent).velocity for i in range(len(pos))]
-        )
-        for _ in range(SUB):
-            pos, vel = plant_step(pos, vel, cmds, DT / SUB, PLANT_TAU, PLANT_MAX_ACCEL_XY, PLANT_MAX_ACCEL_Z)
-            track.append(pos.copy())
-    return np.array(track)
+        now, p, v = k * DT, plant.state.pos, plant.state.vel
+        cmds = []
+        for i, shaper in enumerate(shapers):
+            kept = guard.apply(observe(now, i, p, v), commands[i], silent).velocity
+            cmds.append(shaper.shape(kept, v[i], now))
+            shaper.sent(cmds[-1], now)
+        plant.setpoints(cmds, now)
+        plant.run_until(now + DT)
+    return np.array(plant.samples_p)
 
 
 def test_two_drones_commanded_head_on_at_2_mps_keep_the_minimum_separation():
@@ -106,6 +121,7 @@ def test_a_neighbour_handed_to_its_autopilot_ahead_is_not_counted_on_to_make_roo
     def fly(trusted: bool) -> float:
         guard = SafetyFilter(ENV)
         pos, vel = np.array([[0.0, 0.0, 5.0], [0.8, 0.0, 5.0]]), np.array([[1.0, 0, 0], [1.0, 0, 0]])
+        state = Plant(pos, vel, PLANT_RESPONSE.cruise_integrator(vel) * np.array([1.0, 1.0, 0.0]))
         heard = None
         gaps = []
         for k in range(40):
@@ -118,7 +134,8 @@ def test_a_neighbour_handed_to_its_autopilot_ahead_is_not_counted_on_to_make_roo
                                    cooperative=trusted or not held)  # fmt: skip
             cmds = np.array([cmd0, np.zeros(3) if held else np.array([1.0, 0, 0])])  # the hold brakes drone 1
             for _ in range(SUB):
-                pos, vel = plant_step(pos, vel, cmds, DT / SUB, PLANT_TAU, PLANT_MAX_ACCEL_XY, PLANT_MAX_ACCEL_Z)
+                state = plant_step(state, cmds, DT / SUB, PLANT_RESPONSE, PLANT_MAX_ACCEL_XY, PLANT_MAX_ACCEL_Z)
+                pos, vel = state.pos, state.vel
                 gaps.append(float(np.linalg.norm(pos[1] - pos[0])))
         return min(gaps)
 
@@ -156,10 +173,13 @@ def test_speed_altitude_band_and_a_non_finite_command_are_bounded():
 
 
 def test_formation_flight_passes_nearly_untouched_and_a_blind_controller_is_kept_off_walls():
-    """ERC flies passage 1 as without the filter; `straight`, which ignores everything, hits the walls
-    without it and nothing with it."""
-    formation = fly(PASSAGE, "erc", seed=1)  # the evaluation's drones fly with the filter, as SIL drones do
+    """PRC flies passage 1 nearly as without the filter (changed on 6 % of its ticks on PX4's loop); ERC, which
+    asks for closing speeds PX4's 0.82 s response cannot stop from, is trimmed on 18 % and still flies it;
+    `straight`, which ignores everything, hits the walls without it and nothing with it."""
+    formation = fly(PASSAGE, "prc", seed=1)  # the evaluation's drones fly with the filter, as SIL drones do
     assert formation.done and formation.filtered.mean() < 0.1
+    baseline = fly(PASSAGE, "erc", seed=1)
+    assert baseline.done and baseline.metrics()["collisions"] == 0
     blind = fly(PASSAGE, "straight", seed=1, time_limit=40.0, safety=SafetySection(filter=False))
     assert blind.min_clearance() < 0.0 and not blind.filtered.any()
     kept = fly(PASSAGE, "straight", seed=1, time_limit=40.0)

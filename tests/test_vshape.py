@@ -77,7 +77,7 @@ def test_a_close_wall_pushes_away():
 def test_bounded_from_rest():
     setup = SETUPS[LEADER]
     d = VshapeController(setup).decide(obs(neighbours=[nb(FOLLOWER.drone_id, (0.0, 3.3, 5.0))]))
-    assert np.linalg.norm(d.velocity[:2]) <= setup.max_accel * 0.4 + 1e-9
+    assert np.linalg.norm(d.velocity[:2]) <= setup.max_accel * max(setup.dt, setup.response.lag) + 1e-9
     assert np.linalg.norm(d.velocity) <= setup.max_speed + 1e-9
 
 
@@ -112,4 +112,5 @@ def test_open_field_flies_the_v_without_collision():
     assert f.open_field_mask().sum() >= 50
     assert f.open_field_formation_error() < 0.1
     assert np.all(f.statuses == "ok") and np.all(f.modes == "formation")
-    assert np.linalg.norm(f.commands, axis=2).max() <= OPEN_V.vehicle.max_speed + 1e-9
+    # the vehicles keep the speed bound (the setpoints sent carry the core's shaping for PX4's integrator and drag)
+    assert np.linalg.norm(f.track.velocity, axis=2).max() <= OPEN_V.vehicle.max_speed

@@ -1,6 +1,7 @@
 """The flight core: one control tick, pure, the same for the daemon and every evaluation loop.
 
-observe -> decide -> failsafes -> lifecycle -> safety filter -> bounded command. The caller
+observe -> decide -> failsafes -> lifecycle -> safety filter -> response shaping -> bounded command
+(the shaping cancels PX4's drag and velocity integrator, `companion.control.response`). The caller
 (the daemon with its link, bus and log; an evaluation with its plant) gathers one tick's inputs
 and carries out the outputs; the core reads no socket and no clock but the stopwatch it is given
 to time the controller (an overrun is a failure the vehicle must survive):
@@ -29,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.control.response import ResponseShaper
 from companion.control.types import Controller, ControllerSetup, Decision, NeighbourState, Observation
 from companion.control.width import estimate_width
 from companion.flight.failsafes import BRAKE, Action, Failsafes
@@ -161,8 +163,9 @@ class FlightCore:
         self._awaiting: tuple[int, Want] | None = None
         self._next_try = -math.inf
         self._takeoff_accepted = False
-        self._flew = False  # has flown the mission: once disarmed again, it stops publishing its state
+        self._was_armed = False  # once disarmed again (landed, crashed), it stops publishing its state
         self._anchor: np.ndarray | None = None  # where assembling holds
+        self._shaper = ResponseShaper(settings.setup.response)  # PX4's velocity integrator, tracked
 
     def replan(self, settings: FlightSettings, controller: Controller) -> None:
         """A new mission or formation (same limits and filter), from the next tick on."""
@@ -183,7 +186,7 @@ class FlightCore:
             return Tick(None, self.heading, tuple(requests), verdicts, tuple(events), None, None, False)
         position = v.position
         points = self._points(inp.now, v, position)
-        obs = Observation(inp.t, position, v.velocity, inp.neighbours, points, v.position_sigma or 0.0)
+        obs = Observation(inp.t, position, v.velocity, inp.neighbours, points, self._position_sigma(v))
         if self.phase in (Phase.ASSEMBLING, Phase.MISSION):
             decision, decide_s = self._decide(obs, events)
         else:  # nothing uses a decision yet: no solve costs the autopilot CPU while it takes off on a shared core
@@ -214,9 +217,15 @@ class FlightCore:
                 kept = self.safety.apply(obs, command, inp.silent)
                 command = kept.velocity
                 self.interventions += kept.intervened
+            # the setpoint PX4's loop needs to follow that one as a first-order lag (the filter counts on it)
+            reach = decision.reach_s if self.phase == Phase.MISSION and action is None else None
+            command = bounded(
+                self._shaper.shape(command, v.velocity, inp.now, reach), s.max_speed, s.max_vertical_speed
+            )
+            self._shaper.sent(command, inp.now)
         elif self.phase in STREAMING:  # priming: hover in place until offboard is engaged
             command = np.zeros(3)
-        self._flew |= self.phase == Phase.MISSION
+        self._was_armed |= v.armed
         self.last = decision
         record = TickRecord(
             t=inp.t,
@@ -239,7 +248,9 @@ class FlightCore:
             points=len(points),
             diag=decision.diagnostics,
         )
-        publish = v.armed or not self._flew  # disarmed after flying (landed, crashed): out of the formation
+        # disarmed after being armed (landed, crashed, even before the mission: PX4 lands a drone that lost its
+        # GPS while climbing): out of the formation, not a partner left on the ground for the others to wait on
+        publish = v.armed or not self._was_armed
         return Tick(command, self.heading, tuple(requests), verdicts, tuple(events), decision, record, publish)
 
     # --- parts ------------------------------------------------------------------------
@@ -250,6 +261,8 @@ class FlightCore:
         if phase == Phase.TAKING_OFF:
             self._takeoff_accepted = False
         self._anchor = None
+        if phase == Phase.ASSEMBLING:  # offboard has just begun: the integrator's sum starts here
+            self._shaper.reset()
 
     def _request(self, want: Want) -> Request:
         self._ids += 1
@@ -338,6 +351,13 @@ class FlightCore:
         sigma = obs.position_sigma if obs.position_sigma > 0.0 else 0.0
         keep = s.radius + (env.obstacle_margin + env.sigma_k * sigma if env is not None else 0.0)
         return ahead.width, 2.0 * keep
+
+    def _position_sigma(self, v: VehicleState) -> float:
+        """The autopilot's reported position sigma, or the one `[safety] position_sigma_m` says to count on."""
+        env = self.settings.envelope
+        if env is not None and env.assumed_sigma is not None:
+            return env.assumed_sigma
+        return v.position_sigma or 0.0
 
     def _goal_reached(self, position: np.ndarray, obs: Observation) -> bool:
         """Past the line, and either every neighbour is too or this drone is well clear of it."""

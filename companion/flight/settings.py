@@ -35,6 +35,10 @@ class FlightSection(Strict):
     assemble_timeout_s: float = Field(
         default=45.0, gt=0.0, le=600.0, description="the swarm must be at altitude in offboard within this, or hold"
     )
+    clock: Literal["wall", "vehicle"] = Field(
+        default="wall",
+        description="what paces the control ticks: the wall clock, or the autopilot's (a SITL below real time)",
+    )
 
 
 class SafetySection(Strict):
@@ -56,6 +60,12 @@ class SafetySection(Strict):
         ge=0.0,
         le=10.0,
         description="margins grow by this many sigmas of the autopilot's position estimate",
+    )
+    position_sigma_m: float | None = Field(
+        default=None,
+        ge=0.0,
+        le=10.0,
+        description="the position 1-sigma to count on, m, in place of the autopilot's report (one known to misreport)",
     )
     dead_time_s: float = Field(default=0.15, ge=0.0, le=5.0, description="a tick and the link")
     max_vertical_speed_mps: float = Field(default=1.5, gt=0.0, le=10.0)
@@ -125,6 +135,7 @@ def safety_envelope(s: SafetySection, radius: float, response: VelocityResponse 
         response=response,
         dead_time=s.dead_time_s,
         sigma_k=s.position_sigma_k,
+        assumed_sigma=s.position_sigma_m,
         geofence=np.array(s.geofence, dtype=float) if s.geofence else None,
         altitude_band=(s.min_altitude_m, s.max_altitude_m),
         silent_growth=s.silent_growth_mps,
