@@ -298,6 +298,7 @@ def test_a_configured_position_sigma_replaces_the_autopilots_report():
     told = corridor_core(SafetySection(position_sigma_m=0.05))
     tick = told.tick(TickInputs(0.0, 0.0, replace(vehicle(0.0), position_sigma=0.21)))
     assert told.phase == Phase.MISSION and tick.command[0] > 0.0
+    assert tick.record is not None and tick.record.sigma == 0.05  # the flight log says which sigma was flown
     careful = corridor_core(SafetySection(position_sigma_m=0.2))
     careful.tick(TickInputs(0.0, 0.0, replace(vehicle(0.0), position_sigma=0.05)))
     assert careful.phase == Phase.FAILSAFE

@@ -104,6 +104,7 @@ class TickRecord:
     battery_pct: float | None
     neighbours: tuple[int, ...]
     points: int  # range points the controller saw
+    sigma: float = 0.0  # the position sigma the margins counted on, m (reported, or `position_sigma_m`)
     diag: dict[str, float] = field(default_factory=dict)
 
     def fields(self) -> dict[str, Any]:
@@ -246,6 +247,7 @@ class FlightCore:
             battery_pct=v.battery_pct,
             neighbours=tuple(n.drone_id for n in inp.neighbours),
             points=len(points),
+            sigma=obs.position_sigma,
             diag=decision.diagnostics,
         )
         # disarmed after being armed (landed, crashed, even before the mission: PX4 lands a drone that lost its
