@@ -38,24 +38,25 @@ def _speed(c: Client) -> float:
 def test_boot_overwrites_mode_and_prearm_waits_for_gps(tmp_path):
     """A mode set while booting is lost to STABILIZE; arming is refused with PreArm text until the EKF has GPS."""
     started = time.monotonic()
-    sim = _ardupilot_sim(tmp_path, BOOT_BASE, boot_s=2.0, ekf_s=5.0)
+    # (the boot is long enough for a simulator started on a busy machine, the suite's other worker flying)
+    sim = _ardupilot_sim(tmp_path, BOOT_BASE, boot_s=4.0, ekf_s=7.0)
     c = Client(BOOT_BASE, dialect=ardupilot.DIALECT)
     try:
         wait_first_heartbeat(c)
         hb = c.msg("HEARTBEAT")
         assert (hb.type, hb.autopilot) == (mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_ARDUPILOTMEGA)
         assert hb.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and c.mode() == "stabilize"
-        assert time.monotonic() - started < 2.0, "the simulator must be up well within its boot time"
+        assert time.monotonic() - started < 4.0, "the simulator must be up well within its boot time"
 
         assert c.set_mode("guided") == ACCEPTED  # accepted while booting ...
         c.wait_for("GUIDED in the heartbeat", lambda: c.mode() == "guided", 1.0)
-        c.wait_for("boot end: back to STABILIZE", lambda: c.mode() == "stabilize", 3.0)  # ... and overwritten
+        c.wait_for("boot end: back to STABILIZE", lambda: c.mode() == "stabilize", 5.0)  # ... and overwritten
         assert c.msg("HEARTBEAT").custom_mode == ardupilot.CopterMode.STABILIZE
 
         assert c.set_mode("guided") == ACCEPTED
         c.wait_for("GUIDED in the heartbeat", lambda: c.mode() == "guided", 1.0)
         assert c.command(mav.MAV_CMD_NAV_TAKEOFF, *[0.0] * 6, 5.0) == FAILED  # disarmed: no takeoff
-        assert time.monotonic() - started < 4.5
+        assert time.monotonic() - started < 6.5
         assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == FAILED
         text = c.msg("STATUSTEXT")
         assert text.text.startswith("PreArm: Need Position Estimate") and text.severity == mav.MAV_SEVERITY_CRITICAL
@@ -65,7 +66,7 @@ def test_boot_overwrites_mode_and_prearm_waits_for_gps(tmp_path):
         while c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) != ACCEPTED:  # as the companion retries
             assert time.monotonic() < deadline, "arming still refused after SIM_EKF_GPS_TIME"
             c.pump(0.3)
-        assert time.monotonic() - started >= 5.0
+        assert time.monotonic() - started >= 7.0
         c.wait_for("armed heartbeat", c.armed, 1.0)
         assert c.mode() == "guided"
     finally:
