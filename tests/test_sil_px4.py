@@ -162,7 +162,8 @@ def test_a_vehicle_at_half_speed_gives_the_controller_its_dt_of_vehicle_time(tmp
     """PX4 at PX4_SIM_SPEED_FACTOR 0.5: the companion ticks every 0.1 s of PX4's time, 0.2 s of the wall's."""
     out = tmp_path / "run"
     env = {**os.environ, "PX4_SIM_SPEED_FACTOR": "0.5"}
-    sil("px4-short", "--drones", "1", "--timeout", "6", "--sitl", "px4", "--sitl-dir", str(px4_dir), out=out, env=env)
+    # 10 s of the wall's: some 50 ticks at 0.2 s, after a boot that takes longer on a busy machine
+    sil("px4-short", "--drones", "1", "--timeout", "10", "--sitl", "px4", "--sitl-dir", str(px4_dir), out=out, env=env)
     timed = [t for t in ticks(out, 0) if t.get("vehicle_time") is not None]
     assert len(timed) > 30
     vehicle = np.diff([t["vehicle_time"] for t in timed])
