@@ -121,7 +121,7 @@ class Tick:
     events: tuple[Event, ...]
     decision: Decision | None
     record: TickRecord | None
-    publish: bool  # share this drone's state (not once it has flown and is disarmed again)
+    publish: bool  # share this drone's state (not once it has been armed and is disarmed again)
 
 
 def heading_of(setup: ControllerSetup) -> float:
