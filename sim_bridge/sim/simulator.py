@@ -142,7 +142,10 @@ class Simulator:
         window = (start, 0, 0, self.fleet.dropped_s)  # since when: ticks, late ticks, dropped physics
         try:
             while not self._stop:
-                for key, _ in sel.select(max(0.0, next_tick - time.monotonic())):
+                events = sel.select(max(0.0, next_tick - time.monotonic()))
+                if events and (arrived := time.monotonic()) - self.fleet.t >= TICK_S:
+                    self.step(arrived)  # a late loop flies up to now first: a setpoint never acts before it came
+                for key, _ in events:
                     key.data.receive(time.monotonic())
                 now = time.monotonic()
                 if now < next_tick:
