@@ -104,6 +104,11 @@ def test_three_drones_fly_real_px4_scored_on_its_ground_truth(tmp_path: Path, px
     assert np.allclose(track.position[0, :, :2], asked, atol=0.3), (track.position[0], asked)
     assert all(d < 0.3 for d in m["px4"]["homes"]["offset_m"]), m["px4"]["homes"]
     assert (track.mode == "offboard").any(axis=0).all() and track.armed.any(axis=0).all()
+    # no PX4 failed over: its interval-scheduled work stalled at arming in 1 instance of 6 without the workaround
+    for i in range(3):
+        log = (out / "px4" / str(i) / "out.log").read_text(errors="replace")
+        assert "Failsafe activated" not in log and "No valid data from" not in log, (i, log[-2000:])
+    assert m["px4"]["boot_workaround"] == ["gyro_calibration stop"]
     # the walls reached the companions as virtual obstacles (SIH has no range sensor)
     cfg = (out / "configs" / "drone-0.toml").read_text()
     assert "autopilot = false" in cfg and "obstacles.toml" in cfg and 'clock = "vehicle"' in cfg

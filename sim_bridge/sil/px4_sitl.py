@@ -42,6 +42,11 @@ AIRFRAME = Path("init.d-posix") / "airframes" / "10040_sihsim_quadx"
 # 0.12-0.13 m with these (../shared/px4-sih/README.md); an artefact of the simulation, not of PX4
 PX4_ESTIMATE = "PX4's own EKF2 estimate"  # what a PX4 SITL flight flies, whatever the scenario's grade says
 SIH_EKF2 = {"EKF2_GYR_NOISE": "0.18", "EKF2_ACC_NOISE": "2.0"}
+# PX4 v1.16.0 SITL bug, measured here: at arming, in about 1 instance of 6 (10 of 60, 3 at a time, arming only),
+# every interval-scheduled work item stops for good (baro, mag, GPS and battery simulation, load_mon) while
+# the callback-driven ones fly on, and some seconds later PX4 fails over to a blind land. With its online gyro
+# calibration (which only runs disarmed and at rest) stopped at boot: 0 of 57. SIH's gyro needs no calibration.
+SITL_STALL_WORKAROUND = ("gyro_calibration stop",)
 READY_LINE = b"Ready for takeoff!"
 READY_TIMEOUT_S = 60.0  # N instances booting at once on 2 cores; one alone takes about 3 s
 TRUTH_PORT_BASE = 19410  # SIH sends HIL_STATE_QUATERNION of instance i to UDP 19410+i
@@ -147,16 +152,16 @@ def parse_params(specs: Sequence[str], root: Path, stock: bool) -> dict[str, str
 
 
 def prepare_etc(setup: Px4Setup, out: Path) -> Path:
-    """The etc/ PX4 boots from: the build's own, or a copy whose SIH airframe `.post` sets the parameters."""
-    if not setup.params:
-        return setup.etc
+    """The etc/ PX4 boots from: a copy of the build's whose SIH airframe `.post` sets the parameters and works
+    around SITL_STALL."""
     etc = out / "px4" / "etc"
     if etc.exists():
         shutil.rmtree(etc)
     shutil.copytree(setup.etc, etc, symlinks=True)
     post = etc / f"{AIRFRAME}.post"
     before = post.read_text() if post.exists() else ""
-    post.write_text(before + "".join(f"param set {k} {v}\n" for k, v in setup.params.items()))
+    params = "".join(f"param set {k} {v}\n" for k, v in setup.params.items())
+    post.write_text(before + params + "".join(f"{line}\n" for line in SITL_STALL_WORKAROUND))
     return etc
 
 
@@ -255,6 +260,7 @@ def flight_summary(
         "px4": {
             "dir": str(setup.root),
             "params": dict(setup.params),
+            "boot_workaround": list(SITL_STALL_WORKAROUND),
             "real_time_factor": rtf,
             "homes": home_report(scenario, first),
         },
