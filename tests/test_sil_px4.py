@@ -113,8 +113,8 @@ def test_three_drones_fly_real_px4_scored_on_its_ground_truth(tmp_path: Path, px
     cfg = (out / "configs" / "drone-0.toml").read_text()
     assert "autopilot = false" in cfg and "obstacles.toml" in cfg and 'clock = "vehicle"' in cfg
     # ... and count on SIH's real position error, not the 0.21 m its receiver's claim makes PX4 report
-    assert "position_sigma_m = 0.05" in cfg and m["position_sigma_assumed_m"] == 0.05
-    assert "position sigma of 0.05 m" in proc.stdout
+    assert "position_sigma_m = 0.057" in cfg and m["position_sigma_assumed_m"] == 0.057
+    assert "position sigma of 0.057 m" in proc.stdout
     # the companions ticked on PX4's clock: 0.1 s of vehicle time per tick, whatever the wall clock did
     for i in range(3):
         vt = [t["vehicle_time"] for t in ticks(out, i) if t.get("vehicle_time") is not None]

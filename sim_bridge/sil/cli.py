@@ -223,8 +223,10 @@ def _main(argv: list[str] | None = None) -> int:
         ekf2 = (
             "PX4's stock parameters (--px4-defaults)"
             if px4.stock
-            else "EKF2_GYR_NOISE 0.18, EKF2_ACC_NOISE 2.0 (SIH's IMU noise; --px4-defaults flies stock), and the"
-            f" companions count on a position sigma of {px4.assumed_sigma} m (SIH's real error; it reports 0.21 m)"
+            else "EKF2_GYR_NOISE 0.18, EKF2_ACC_NOISE 2.0 (SIH's IMU noise; --px4-defaults flies stock)"
+        ) + (
+            f", and the companions count on a position sigma of {px4.assumed_sigma} m (SIH's real error along its"
+            f" worse axis; it reports {'0.205' if px4.stock else '0.21'} m)"
         )
         extra = {k: v for k, v in px4.params.items() if k not in SIH_EKF2 or px4.stock}
         print(f"swarm-sil: PX4 SITL (SIH) from {px4.root}; parameters: {ekf2}"

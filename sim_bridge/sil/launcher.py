@@ -165,7 +165,7 @@ def companion_config(opt: SilOptions, drone_id: int, *, autostart: bool = False)
         # the control clock follows the vehicle's: a SITL below real time flies slower, not differently
         "flight": {"autostart": autostart, "at_goal": "hold", "clock": "vehicle"},
         **_obstacles_section(opt),
-        **({"safety": {"position_sigma_m": sigma}} if opt.px4 is not None and (sigma := opt.px4.assumed_sigma) else {}),
+        **({"safety": {"position_sigma_m": opt.px4.assumed_sigma}} if opt.px4 is not None else {}),
         "log": {"dir": str(opt.out / "logs")},
         **_faults_section(opt, drone_id),
     }
@@ -314,7 +314,7 @@ def run_sil(opt: SilOptions, report: Callable[[Progress], None] | None = None) -
     metrics.update(safe_hold_summary(opt.out / "logs", n))
     if opt.px4 is not None:
         metrics["positioning"] = PX4_ESTIMATE
-        metrics["position_sigma_assumed_m"] = opt.px4.assumed_sigma  # None: the companions took PX4's report
+        metrics["position_sigma_assumed_m"] = opt.px4.assumed_sigma
     if opt.faults:
         metrics["faults"] = fault_outcome(opt.faults, injector, track, sc, traces, opt.out / "logs")
     try:  # the plots must never cost the metrics

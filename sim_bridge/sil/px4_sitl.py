@@ -33,7 +33,7 @@ from companion.frames import GeoOrigin
 from companion.link.px4 import OFFBOARD_PORT_BASE
 from companion.scenario import Scenario
 from sim_bridge.sil.processes import ProcessGroup
-from sim_bridge.sim.estimate import SIH_EKF_POSITION_SIGMA_M
+from sim_bridge.sim.estimate import WORSE_AXIS
 
 ENV_DIR = "PX4_SITL_DIR"
 MODEL = "sihsim_quadx"
@@ -71,11 +71,11 @@ class Px4Setup:
         return self.root / "etc"
 
     @property
-    def assumed_sigma(self) -> float | None:
-        """The position sigma the companions count on (`[safety] position_sigma_m`): with the EKF2 settings, the
-        error SIH's estimate really has (its GPS claims 5 x its noise, and PX4 reports 0.21 m from that claim);
-        stock, what PX4 reports, which is near its real error there."""
-        return None if self.stock else SIH_EKF_POSITION_SIGMA_M
+    def assumed_sigma(self) -> float:
+        """The position sigma the companions count on (`[safety] position_sigma_m`): the error SIH's estimate
+        really has along its worse axis, not what PX4 reports (0.21 m from its GPS' inflated claim with the EKF2
+        settings; stock 0.205 m, under the 0.24 m along the worse axis; sim_bridge.sim.estimate)."""
+        return WORSE_AXIS["gps-stock" if self.stock else "gps"].sigma_p
 
     def ekf2(self) -> str:
         """What the EKF2 noise parameters were, for people."""

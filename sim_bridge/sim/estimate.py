@@ -22,13 +22,16 @@ offset of the two origins removed: tests/test_estimate.py holds them against the
 `Reported` is what the autopilot says about that estimate on its onboard link: its EKF's covariance
 (ODOMETRY, 30 Hz; ESTIMATOR_STATUS, 1 Hz) and the GNSS receiver's accuracies (GPS_RAW_INT).
 Measured on SIH in flight (takeoff, then offboard legs like the reference's): position sigma
-per axis 0.21 m with the EKF settings (its real per-axis rms error 0.05 m) and 0.205 m stock
-(real 0.17 m); velocity sigma 0.17 m/s (real 0.09) and 0.10 m/s stock (real 0.26: overconfident).
-With the EKF settings the 0.21 m is SIH's own artefact: its simulated receiver claims accuracies
-about 5 x the noise it adds, and EKF2 takes the claim as its floor. `gps` therefore reports the
-sigma of its error (0.05 m), as a receiver that tells the truth would, and `swarm-sil --sitl px4`
-gives PX4 SIH's companions the same figure (sim_bridge/sil/px4_sitl.py); `gps-stock` reports what
-SIH stock reports, which is near its real error there.
+per axis 0.21 m with the EKF settings (its real error: 0.057 m along the worse axis) and 0.205 m
+stock (real 0.24 m along the worse axis, 0.11 m across it); velocity sigma 0.17 m/s (real 0.09)
+and 0.10 m/s stock (real 0.26: overconfident). With the EKF settings the 0.21 m is SIH's own
+artefact: its simulated receiver claims accuracies about 5 x the noise it adds, and EKF2 takes the
+claim as its floor. Stock, it is too small where it matters: a wall may lie across the worse axis,
+whose direction the companion cannot know (on PX4 SIH stock a drone held by its margins at 2 x
+0.205 m from a wall was 0.41 m off across it and touched it). Both simulated grades therefore
+report the sigma of their error along its worse axis, as a receiver that tells the truth would
+(`WORSE_AXIS`), and `swarm-sil --sitl px4` gives PX4 SIH's companions the same figure
+(sim_bridge/sil/px4_sitl.py).
 """
 
 from __future__ import annotations
@@ -83,7 +86,8 @@ class Grade:
 
 
 _NONE = AxisError(0.0, 0.0, 1.0)
-SIH_EKF_POSITION_SIGMA_M = 0.05  # PX4 SIH's real per-axis position error with the EKF settings (rms, measured)
+# PX4 SIH's real position error along the worse horizontal axis (sigma, measured), with the EKF settings and stock
+WORSE_AXIS = {"gps": AxisError(0.057, 0.11, 0.85), "gps-stock": AxisError(0.24, 0.31, 2.7)}
 _SIH_GPS = {"gps_h_acc": 0.9, "gps_v_acc": 1.78, "gps_vel_acc": 0.4}  # SIH's receiver (SensorGpsSim), as PX4 relays it
 GRADES: dict[str, Grade] = {
     g.name: g
@@ -97,22 +101,22 @@ GRADES: dict[str, Grade] = {
             AxisError(0.02, 0.02, 1.0),
             Reported(0.02, 0.03, 0.03, 0.014, 0.02, 0.05),
         ),
-        # PX4 SIH with EKF2_GYR_NOISE 0.18, EKF2_ACC_NOISE 2.0; reported: its error's position sigma (SIH says
-        # 0.21 m, its receiver's inflated claim), the rest as it said in flight there
+        # PX4 SIH with EKF2_GYR_NOISE 0.18, EKF2_ACC_NOISE 2.0; reported: its error's position sigma along the
+        # worse axis (SIH says 0.21 m, its receiver's inflated claim), the rest as it said in flight there
         Grade(
             "gps",
-            AxisError(0.057, 0.11, 0.85),
+            WORSE_AXIS["gps"],
             AxisError(0.047, 0.05, 0.85),
             AxisError(0.13, 0.107, 2.7),
-            Reported(SIH_EKF_POSITION_SIGMA_M, 0.30, 0.167, **_SIH_GPS),
+            Reported(WORSE_AXIS["gps"].sigma_p, 0.30, 0.167, **_SIH_GPS),
         ),
-        # PX4 SIH with stock EKF2
+        # PX4 SIH with stock EKF2; reported: its error's position sigma along the worse axis (SIH says 0.205 m)
         Grade(
             "gps-stock",
-            AxisError(0.24, 0.31, 2.7),
+            WORSE_AXIS["gps-stock"],
             AxisError(0.11, 0.13, 2.7),
             AxisError(0.34, 0.16, 3.9),
-            Reported(0.205, 0.30, 0.095, **_SIH_GPS),
+            Reported(WORSE_AXIS["gps-stock"].sigma_p, 0.30, 0.095, **_SIH_GPS),
         ),
     )
 }
