@@ -32,6 +32,7 @@ already-checked array.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -91,6 +92,20 @@ def estimate_width(
 
     `position` may be (2,) or (3,) (only x, y are used); non-finite points are ignored.
     """
+    return narrowest_width(position, points, u_ref, sensing_range, (0.0,), params)
+
+
+def narrowest_width(
+    position: np.ndarray,
+    points: np.ndarray,
+    u_ref: np.ndarray,
+    sensing_range: float,
+    stations: Iterable[float],
+    params: WidthParams | None = None,
+) -> PassageWidth | None:
+    """The smallest w_e seen from the points `stations` metres ahead of `position` along `u_ref` (each station's
+    nearest left and right points ahead of it), clustered once from `position`: a point's side does not change
+    along the travel line. None when no station has points on both sides."""
     prm = params or WidthParams()
     p = np.asarray(position, dtype=float)[:2]
     u = np.asarray(u_ref, dtype=float)[:2]
@@ -99,11 +114,10 @@ def estimate_width(
         return None
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     rel = pts - p
-    dist = np.hypot(rel[:, 0], rel[:, 1])
-    keep = (rel @ u > 0.0) & (dist <= sensing_range)
+    keep = (rel @ u > 0.0) & (np.hypot(rel[:, 0], rel[:, 1]) <= sensing_range)
     if np.count_nonzero(keep) < 2:
         return None
-    pts, rel, dist = pts[keep], rel[keep], dist[keep]
+    pts, rel = pts[keep], rel[keep]
 
     labels = cluster_labels(rel, prm.eps, prm.min_samples)
 
@@ -115,9 +129,16 @@ def estimate_width(
         members = labels == lab
         side[members] = 1.0 if lat[members].mean() >= 0.0 else -1.0
 
-    left, right = side > 0, side < 0
-    if not left.any() or not right.any():
-        return None
-    m_l = pts[left][np.argmin(dist[left])]
-    m_r = pts[right][np.argmin(dist[right])]
-    return PassageWidth(width=float(abs(lateral(m_r - m_l, u))), left=m_l, right=m_r)
+    along = rel @ u
+    best: PassageWidth | None = None
+    for d in stations:
+        left, right = (side > 0) & (along > d), (side < 0) & (along > d)
+        if not left.any() or not right.any():
+            continue
+        dist = np.hypot(rel[:, 0] - d * u[0], rel[:, 1] - d * u[1])
+        m_l = pts[left][np.argmin(dist[left])]
+        m_r = pts[right][np.argmin(dist[right])]
+        width = float(abs(lateral(m_r - m_l, u)))
+        if best is None or width < best.width:
+            best = PassageWidth(width=width, left=m_l, right=m_r)
+    return best

@@ -32,17 +32,18 @@ import numpy as np
 
 from companion.control.response import ResponseShaper
 from companion.control.types import Controller, ControllerSetup, Decision, NeighbourState, Observation
-from companion.control.width import estimate_width
+from companion.control.width import narrowest_width
 from companion.flight.failsafes import BRAKE, Action, Failsafes
 from companion.flight.lifecycle import REQUEST_WANT, STREAMING, Phase, Verdict, Want, advance, operator_verdict
 from companion.flight.settings import SCAN_MAX_AGE_S, FlightSettings
 from companion.flight.state import VehicleState
 from companion.geometry import ray_distances
-from companion.safety.filter import FilteredCommand, SafetyFilter
+from companion.safety.filter import FilteredCommand, SafetyEnvelope, SafetyFilter
 
 RETRY_S = 1.0  # a phase's command is resent at most this often while the phase lasts
 HOLD_GAIN = 1.0  # 1/s: assembling, back to where offboard began (a zero velocity setpoint drifts on PX4)
 HOLD_SPEED = 0.5  # m/s, the most that correction asks for
+GAP_STEP_M = 0.25  # the passage ahead is checked for its width this often along the way to a stop
 VIRTUAL_RAYS = np.linspace(0.0, 2.0 * np.pi, 72, endpoint=False)  # as the 72 sectors of OBSTACLE_DISTANCE
 
 
@@ -343,15 +344,22 @@ class FlightCore:
         return brake, elapsed
 
     def _gap(self, obs: Observation) -> tuple[float, float] | None:
-        """The passage width ahead (the controllers' estimate, `control.width`) and the width one drone needs
-        there: its body, and with the filter on its margin and sigma_k reported sigmas, on each side."""
+        """The narrowest passage width (the controllers' estimate, `control.width`) from here to where a hold
+        asked now would have stopped the drone, and the width one drone needs: its body, and with the filter on
+        its margin and sigma_k sigmas, on each side. The width here alone is not enough: in a funnel it shrinks
+        to what the drone needs just where the drone no longer has room to stop (seen on PX4 SIH: a hold at
+        1.46 m of 1.46 m needed, 0.5 m of braking further on, and a wall)."""
         s = self.settings.setup
-        ahead = estimate_width(obs.position, obs.obstacle_points, s.u_ref, s.sensing_range)
+        env = self.settings.envelope
+        speed = max(float(np.dot(obs.velocity[:2], s.u_ref)), 0.0)
+        brake = (env or SafetyEnvelope()).brake_accel
+        stop = speed * s.response.latency + speed * speed / (2.0 * brake)
+        reach = min(stop, s.sensing_range)
+        stations = np.append(np.arange(0.0, reach, GAP_STEP_M), reach)
+        ahead = narrowest_width(obs.position, obs.obstacle_points, s.u_ref, s.sensing_range, stations)
         if ahead is None:
             return None
-        env = self.settings.envelope
-        sigma = obs.position_sigma if obs.position_sigma > 0.0 else 0.0
-        keep = s.radius + (env.obstacle_margin + env.sigma_k * sigma if env is not None else 0.0)
+        keep = s.radius + (env.obstacle_margin + env.sigma_k * obs.position_sigma if env is not None else 0.0)
         return ahead.width, 2.0 * keep
 
     def _position_sigma(self, v: VehicleState) -> float:
@@ -359,7 +367,7 @@ class FlightCore:
         env = self.settings.envelope
         if env is not None and env.assumed_sigma is not None:
             return env.assumed_sigma
-        return v.position_sigma or 0.0
+        return max(v.position_sigma or 0.0, 0.0)
 
     def _goal_reached(self, position: np.ndarray, obs: Observation) -> bool:
         """Past the line, and either every neighbour is too or this drone is well clear of it."""
