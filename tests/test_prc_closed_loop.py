@@ -148,3 +148,28 @@ def test_passage_1_full_formation_again_after_it(seed):
     # and stays so to the goal
     k = int(np.argmax(restored))
     assert np.all(f.kappas[k:] == 1.0) and not _tailgating(f)[k:].any()
+
+
+# -- (c) as it flies: the safety filter on, passage 2 ----------------------------------------
+
+FILTERED_LIMIT_S = 46.0  # the passage takes 31-43 s with the filter; a follower stuck beside the choke cost 15 s
+
+
+def test_with_the_filter_on_no_follower_is_left_in_the_pocket_beside_passage_2s_choke():
+    """Five drones, seeds 1..10, the filter on: every drone past the goal line within FILTERED_LIMIT_S, none in a
+    wall. A follower whose leader had gone into the 1 m choke used to sit in the pocket beside its mouth, its
+    leader's path beyond the wall's corner and no solver start leading round it (seeds 3 and 8: 48 and 51 s)."""
+    if "filtered" not in _cache:
+        sc = load_scenario(SCENARIOS / "thesis-passage-2.toml")
+        _cache["filtered"] = fly_many(
+            sc, CONTROLLER, SEEDS, workers=2, time_limit=TIME_LIMIT_S, safety=SafetySection(filter=True)
+        )
+    got = _cache["filtered"]
+    assert not isinstance(got, str)
+    slow = {f.scenario.swarm.seed: f.metrics()["travel_time_s"] for f in got if not f.done}
+    slow |= {
+        f.scenario.swarm.seed: t for f in got if (t := f.metrics()["travel_time_s"]) is None or t > FILTERED_LIMIT_S
+    }
+    assert not slow, f"passage 2 with the filter: seeds not through within {FILTERED_LIMIT_S} s: {slow}"
+    bad = [_why(f) for f in got if f.metrics()["collisions"]]
+    assert not bad, "\n".join(bad)

@@ -4,9 +4,9 @@ Each tick: check the inputs, estimate the passage width (DBSCAN, `width.py`), up
 mode and kappa (`reconfiguration.py`), build the reference trajectory from the
 neighbours' shared predictions shifted by their age (`references.py`), reduce the
 lidar scan to the nearest return per angular sector, solve the NLP of `problem.py`
-from the cheapest of five starts (the previous plan shifted by the elapsed time, chase
-the reference, cruise along u_ref, hold the velocity, brake; see `PrcSolver.start`),
-and send the first predicted velocity.
+from the cheapest of its starts (the previous plan shifted by the elapsed time, chase
+the reference, cruise along u_ref, hold the velocity, brake, and round a blocking wall
+through its opening; see `PrcSolver.start`), and send the first predicted velocity.
 
 Where we go beyond the thesis, and why:
 - A wall that faces the drone inside its own corridor ahead ("blocked") counts as a
@@ -354,7 +354,8 @@ class PrcController:
             pts_mask=pts_mask,
         )
         pvec = self.layout.pack(values)
-        res = self.solver.solve(pvec, self._starts(t, p, v_clip, v_ref, ref if has_ref else None))
+        way = self._opening_path(p, opening) if opening is not None else None
+        res = self.solver.solve(pvec, self._starts(t, p, v_clip, v_ref, ref if has_ref else None, way))
 
         diag = {
             "width": -1.0 if width is None else width,
@@ -393,14 +394,19 @@ class PrcController:
         fwd = np.maximum(dist - abs(offset), 0.0)
         return p + np.outer(np.sign(offset) * side, left) + np.outer(fwd, self.u_ref)
 
-    def _starts(self, t: float, p: np.ndarray, v: np.ndarray, v_ref: float, ref: np.ndarray | None) -> np.ndarray:
+    def _starts(
+        self, t: float, p: np.ndarray, v: np.ndarray, v_ref: float, ref: np.ndarray | None, way: np.ndarray | None
+    ) -> np.ndarray:
         """(K, 2, P) candidate starts for the solver: the shifted previous plan, chase the reference (if any),
-        cruise along u_ref, hold, brake."""
+        cruise along u_ref, hold, brake, and round a blocking wall through its opening (`way`, if one blocks).
+        The last is for a follower whose leader's path lies beyond the wall's corner: none of the others leads
+        round it, and from them the solve settled in the pocket beside a passage's mouth."""
         P = self.params.horizon_steps
         velocities = np.stack([np.tile(w, (P, 1)) for w in (self.u_ref * v_ref, v, np.zeros(2))])  # (3, P, 2)
         starts = [self._shifted_u(t)[None], self._towards(p, v, velocities, chase=False)]
-        if ref is not None:
-            starts.append(self._towards(p, v, ref[None], chase=True))
+        for path in (ref, way):
+            if path is not None:
+                starts.append(self._towards(p, v, path[None], chase=True))
         return np.concatenate(starts)
 
     def _towards(self, p: np.ndarray, v: np.ndarray, targets: np.ndarray, chase: bool) -> np.ndarray:
