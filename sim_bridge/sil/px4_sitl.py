@@ -152,8 +152,8 @@ def parse_params(specs: Sequence[str], root: Path, stock: bool) -> dict[str, str
 
 
 def prepare_etc(setup: Px4Setup, out: Path) -> Path:
-    """The etc/ PX4 boots from: a copy of the build's whose SIH airframe `.post` sets the parameters and works
-    around SITL_STALL."""
+    """The etc/ PX4 boots from: a copy of the build's whose SIH airframe `.post` sets the parameters and stops
+    what SITL_STALL_WORKAROUND names."""
     etc = out / "px4" / "etc"
     if etc.exists():
         shutil.rmtree(etc)

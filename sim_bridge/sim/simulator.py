@@ -143,10 +143,12 @@ class Simulator:
         try:
             while not self._stop:
                 events = sel.select(max(0.0, next_tick - time.monotonic()))
-                if events and (arrived := time.monotonic()) - self.fleet.t >= TICK_S:
-                    self.step(arrived)  # a late loop flies up to now first: a setpoint never acts before it came
-                for key, _ in events:
-                    key.data.receive(time.monotonic())
+                if events:
+                    arrived = time.monotonic()
+                    if arrived - self.fleet.t >= TICK_S:
+                        self.step(arrived)  # a late loop flies up to now first: a setpoint never acts before it came
+                    for key, _ in events:
+                        key.data.receive(arrived)
                 now = time.monotonic()
                 if now < next_tick:
                     continue
