@@ -19,7 +19,7 @@ from companion.bus.wire import StateMessage, decode_state
 from companion.bus.zenoh_bus import SwarmBus
 
 SWARM = "mesh"
-BASE_PORT = 39400  # this file owns 39400..39499
+BASE_PORT = 13400  # this file owns 13400..13499 (below the ephemeral range, 32768..)
 N = 10
 RATE = 20.0
 TICK = 1.0 / RATE

@@ -19,8 +19,8 @@ from sim_bridge.sil.launcher import SilOptions, companion_config
 from tests.procs import start_companion, stop
 from tests.sim_helpers import start_sim, stop_sim
 
-BASE_PORT = 34580
-ZENOH_PORT = 34447
+BASE_PORT = 16640  # below the ephemeral range (32768..), clear of test_sim_ardupilot_vehicle's 16540..16620
+ZENOH_PORT = 16447
 GOAL_PAST_START_M = 4.0
 
 

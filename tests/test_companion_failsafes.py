@@ -28,7 +28,7 @@ from sim_bridge.sil.launcher import SilOptions, companion_config
 from tests.procs import start_companion, stop
 from tests.sim_helpers import mav, mavutil, start_sim
 
-BASE, ZENOH = 36540, 36447
+BASE, ZENOH = 29540, 29447  # below the ephemeral range (32768..)
 SCENARIO = SCENARIO_DIR / "open-field.toml"
 CASES = ["geofence", "battery", "controller", "pair-a", "pair-b", "pilot"]
 SILENCE_S = 5.0  # the link case's autopilot stays silent this long (heartbeat timeout: 3 s)

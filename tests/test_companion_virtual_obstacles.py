@@ -21,7 +21,7 @@ from sim_bridge.sil.launcher import SilOptions, companion_config
 from tests.procs import start_companion, stop
 from tests.sim_helpers import start_sim
 
-BASE, ZENOH = 37540, 37447
+BASE, ZENOH = 10540, 10447  # below the ephemeral range (32768..)
 WALLS = Path(__file__).resolve().parents[1] / "configs" / "field" / "obstacles" / "thesis-passage-1-enu.toml"
 
 

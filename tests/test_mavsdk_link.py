@@ -27,8 +27,8 @@ from sim_bridge.sil.launcher import SilOptions, companion_config
 from tests.procs import WAY_IN, start_companion, stop
 from tests.sim_helpers import mav, mavutil, start_sim, stop_sim
 
-BASE_GOAL, ZENOH_GOAL = 35540, 35447
-BASE_PILOT, ZENOH_PILOT = 35560, 35448
+BASE_GOAL, ZENOH_GOAL = 17540, 17447  # below the ephemeral range (32768..)
+BASE_PILOT, ZENOH_PILOT = 17560, 17448
 SCENARIO = SCENARIO_DIR / "open-field.toml"
 TICK_S = 0.1  # the companion's controller.rate_hz is 10
 ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)

@@ -16,8 +16,8 @@ from companion.scenario import SCENARIO_DIR
 from tests.flight_rig import TAKEOFF_MAX_S
 from tests.sim_helpers import Client, mav, start_sim, stop_sim, wait_first_heartbeat
 
-BOOT_BASE = 34540
-FLIGHT_BASE = 34560
+BOOT_BASE = 16540  # below the ephemeral range (32768..)
+FLIGHT_BASE = 16560
 FAILED = mav.MAV_RESULT_FAILED
 ACCEPTED = mav.MAV_RESULT_ACCEPTED
 

@@ -20,7 +20,7 @@ from companion.scenario import SCENARIO_DIR, load_scenario
 from sim_bridge.sil.launcher import SilOptions, companion_config
 from tests.procs import start_companion, start_sim, stop
 
-BASE, ZENOH = 33540, 33447
+BASE, ZENOH = 15540, 15447  # below the ephemeral range (32768..)
 N = 3
 SWARM = "ctl-test"
 

@@ -23,8 +23,8 @@ from tests.tls_certs import make_pki
 
 ACL_FILE = Path(__file__).resolve().parent.parent / "configs" / "field" / "zenoh-acl.json5"
 SWARM = "acl-test"
-TLS_PORT, TCP_PORT = 39600, 39601  # this file owns 39600..39699
-AUTH_TLS_PORT, AUTH_TCP_PORT = 39610, 39611
+TLS_PORT, TCP_PORT = 13600, 13601  # this file owns 13600..13699 (below the ephemeral range, 32768..)
+AUTH_TLS_PORT, AUTH_TCP_PORT = 13610, 13611
 
 
 def _state(drone_id: int, seq: int, p: np.ndarray | None = None) -> StateMessage:

@@ -15,7 +15,7 @@ from companion.bus.zenoh_bus import SwarmBus
 from tests.router_proc import start_router, stop_router
 
 SWARM = "router-test"
-PORT = 39500  # this file owns 39500..39599
+PORT = 13500  # this file owns 13500..13599 (below the ephemeral range, 32768..)
 
 
 def _state(drone_id: int, seq: int) -> StateMessage:

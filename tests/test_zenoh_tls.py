@@ -11,7 +11,7 @@ from companion.bus.wire import StateMessage
 from companion.bus.zenoh_bus import SwarmBus
 from tests.tls_certs import make_pki
 
-PORTS = (38447, 38448, 38449)
+PORTS = (13747, 13748, 13749)  # below the ephemeral range (32768..), where no client socket lands
 
 
 def _state(drone_id: int, seq: int) -> StateMessage:
