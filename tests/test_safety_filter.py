@@ -10,6 +10,7 @@ import numpy as np
 
 from companion.control.response import ResponseShaper
 from companion.control.types import NeighbourState, Observation
+from companion.flight.drift import DriftTracker
 from companion.flight.settings import SafetySection
 from companion.geometry import polygon_edges, ray_distances
 from companion.safety.filter import SafetyEnvelope, SafetyFilter
@@ -185,3 +186,48 @@ def test_formation_flight_passes_nearly_untouched_and_a_blind_controller_is_kept
     kept = fly(PASSAGE, "straight", seed=1, time_limit=40.0)
     assert kept.min_clearance() > 0.0 and kept.min_separation() > 2 * ENV.radius
     assert kept.filtered.any()
+
+
+def test_a_wall_is_kept_by_the_estimate_even_when_its_position_runs_ahead_of_its_velocity():
+    """The estimate's position closes on a wall at 0.3 m/s for 2 s while its reported velocity (the truth's) runs
+    along it, as PX4's EKF2 pulling its position to a fix does. Told that drift (`DriftTracker`, as the core
+    does), the filter keeps the estimated body outside the wall; blind to it, the estimate goes in."""
+    wall = np.array([[5.0, -20.0], [6.0, -20.0], [6.0, 20.0], [5.0, 20.0]])
+    edges = polygon_edges([wall])
+
+    def bias(t: float) -> np.ndarray:
+        return np.array([0.3 * min(max(t - 1.0, 0.0), 2.0), 0.0, 0.0])
+
+    def estimated_clearance(told: bool) -> float:
+        tracker = DriftTracker()
+        seen_x = []
+
+        def observe(t, i, pos, vel):
+            seen = pos[i] + bias(t)
+            seen_x.append(seen[0])
+            d = ray_distances(seen, RAYS, edges, 3.0)
+            hit = np.isfinite(d)
+            pts = seen[:2] + d[hit, None] * np.column_stack([np.cos(RAYS[hit]), np.sin(RAYS[hit])])
+            drift = tracker.update(t, seen, vel[i]) if told else np.zeros(2)
+            return Observation(t, seen, vel[i].copy(), (), pts, drift=drift)
+
+        _loop([[4.3, 0.0, 5.0]], np.array([[0.0, 1.0, 0.0]]), 6.0, observe)
+        return 5.0 - max(seen_x) - ENV.radius
+
+    told, blind = estimated_clearance(True), estimated_clearance(False)
+    assert told > 0.0, f"the estimate came {-told:.2f} m into the wall"
+    assert blind < 0.0, f"blind to the drift the estimate still kept {blind:.3f} m"
+
+
+def test_the_drift_is_what_the_position_did_beyond_the_velocity():
+    tracker = DriftTracker()
+    for k in range(10):  # the position moves at 0.3 m/s east while the velocity says 1 m/s north
+        t = 0.1 * k
+        drift = tracker.update(t, np.array([0.3 * t, t, 5.0]), np.array([0.0, 1.0, 0.0]))
+    assert np.allclose(drift, [0.3, 0.0], atol=1e-9)
+    consistent = DriftTracker()
+    for k in range(10):
+        t = 0.1 * k
+        drift = consistent.update(t, np.array([t * t, 0.0, 5.0]), np.array([2.0 * t, 0.0, 0.0]))
+    assert np.allclose(drift, 0.0, atol=1e-9)  # accelerating, but the velocity accounts for all of it
+    assert np.allclose(consistent.update(0.0, np.array([9.0, 0.0, 5.0]), np.zeros(3)), 0.0)  # the clock went back

@@ -69,6 +69,10 @@ class Observation:
     neighbours: tuple[NeighbourState, ...] = ()
     obstacle_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (M, 2) ENU
     position_sigma: float = 0.0  # horizontal 1-sigma of `position` as the autopilot estimates it, m
+    # (2,) how fast `position` has lately moved beyond what `velocity` says, m/s: an estimator's position and
+    # velocity need not agree (PX4's EKF2 pulls its position to the fix and its velocity lags), and a barrier
+    # on the position must count on the rate the position really changes at
+    drift: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
 
 @dataclass(frozen=True)

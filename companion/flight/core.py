@@ -33,6 +33,7 @@ import numpy as np
 from companion.control.response import ResponseShaper
 from companion.control.types import Controller, ControllerSetup, Decision, NeighbourState, Observation
 from companion.control.width import narrowest_width
+from companion.flight.drift import DriftTracker
 from companion.flight.failsafes import BRAKE, Action, Failsafes
 from companion.flight.lifecycle import REQUEST_WANT, STREAMING, Phase, Verdict, Want, advance, operator_verdict
 from companion.flight.settings import SCAN_MAX_AGE_S, FlightSettings
@@ -168,6 +169,7 @@ class FlightCore:
         self._was_armed = False  # once disarmed again (landed, crashed), it stops publishing its state
         self._anchor: np.ndarray | None = None  # where assembling holds
         self._shaper = ResponseShaper(settings.setup.response)  # PX4's velocity integrator, tracked
+        self._drift = DriftTracker()  # the estimate's position running beyond its velocity
 
     def replan(self, settings: FlightSettings, controller: Controller) -> None:
         """A new mission or formation (same limits and filter), from the next tick on."""
@@ -188,7 +190,8 @@ class FlightCore:
             return Tick(None, self.heading, tuple(requests), verdicts, tuple(events), None, None, False)
         position = v.position
         points = self._points(inp.now, v, position)
-        obs = Observation(inp.t, position, v.velocity, inp.neighbours, points, self._position_sigma(v))
+        drift = self._drift.update(inp.t, position, v.velocity)
+        obs = Observation(inp.t, position, v.velocity, inp.neighbours, points, self._position_sigma(v), drift)
         if self.phase in (Phase.ASSEMBLING, Phase.MISSION):
             decision, decide_s = self._decide(obs, events)
         else:  # nothing uses a decision yet: no solve costs the autopilot CPU while it takes off on a shared core

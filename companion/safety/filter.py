@@ -10,6 +10,10 @@ loop, its drag and integrator cancelled by the core's `ResponseShaper`, a lag T 
 tau = delay + T; only above the speed a T whose lag deceleration c / T the braking limit a caps does
 (c - a T)^2 / (2 a) add. A barrier already crossed (h < 0) asks for moving back out at -h / tau.
 
+- The barriers are on the estimated position, so they count on the rate it really moves at: the
+  reported velocity plus `Observation.drift`, what the position lately did beyond it. PX4 SIH with the
+  EKF2 settings: a drone whose estimate said it moved away from passage 1's upper wall at 0.25 m/s
+  while its estimated position closed on it at 0.35 m/s went 0.04 m into it.
 - The margins grow with the position uncertainty the autopilot reports (`Observation.position_sigma`):
   sigma_k sigma more from walls and the geofence, sigma_k sigma sqrt(2) more between two drones (the
   neighbour's estimate is taken to be as good as this one's), so a wall kept by the estimate is kept by
@@ -162,14 +166,16 @@ class SafetyFilter:
         """The barrier rows a.v >= b (only those the speed limit does not already make redundant), labelled."""
         env = self.env
         A, b, labels = [], [], []
+        drift = np.asarray(obs.drift, dtype=float)[:2]
+        v_own = np.asarray(obs.velocity, dtype=float)[:2] + drift  # how fast the position the barriers use moves
 
         def add(normals: np.ndarray, lower: np.ndarray, label: str) -> None:
+            """Rows on the position's rate: on the command that is n.v >= lower - n.drift."""
+            lower = lower - normals @ drift
             keep = lower > -env.max_speed
             A.append(normals[keep])
             b.append(lower[keep])
             labels.extend([label] * int(keep.sum()))
-
-        v_own = np.asarray(obs.velocity, dtype=float)[:2]
 
         def speed(n: np.ndarray, h: np.ndarray, v_other: np.ndarray) -> np.ndarray:
             """c for barriers along n with margins h, closing now at -n.(v_own - v_other)."""
