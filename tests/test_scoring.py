@@ -81,3 +81,17 @@ def test_steady_formation_error_skips_the_form_up_and_the_file_but_not_a_formati
     track.position[:, 2, 1] += 0.9  # drone 2 never reaches its slot
     m = score(track, sc, "test", traces)
     assert m["steady_formation_error_m"] > 0.25, "a formation never formed is not excused"
+
+
+def test_two_drones_holding_one_above_the_other_are_as_far_apart_as_they_really_are() -> None:
+    """Separation is judged in 3-D, as collisions are: 0.6 m apart vertically over the same spot is 0.6 m, not a
+    pair 0 m apart (the evaluation once printed 0.008 m for two drones holding 0.6 m apart past the goal)."""
+    sc = load_scenario(SCENARIO_DIR / "open-field.toml").with_drones(2)
+    t = np.arange(0, 10.0, 0.05)
+    pos = np.zeros((len(t), 2, 3))
+    pos[:, :, 0] = (-5.0 + t)[:, None]
+    pos[:, :, 1] = 3.0
+    pos[:, 0, 2], pos[:, 1, 2] = 5.0, 4.4
+    m = score(_track(pos), sc, "test", [None, None])
+    assert m["collisions"] == 0 and m["colliding_pairs"] == []
+    assert abs(m["min_separation_m"] - 0.6) < 1e-9

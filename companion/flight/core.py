@@ -107,6 +107,7 @@ class TickRecord:
     neighbours: tuple[int, ...]
     points: int  # range points the controller saw
     sigma: float = 0.0  # the position sigma the margins counted on, m (reported, or `position_sigma_m`)
+    drift: np.ndarray = field(default_factory=lambda: np.zeros(2))  # the estimate's drift the filter counted on, m/s
     diag: dict[str, float] = field(default_factory=dict)
 
     def fields(self) -> dict[str, Any]:
@@ -252,6 +253,7 @@ class FlightCore:
             neighbours=tuple(n.drone_id for n in inp.neighbours),
             points=len(points),
             sigma=obs.position_sigma,
+            drift=obs.drift,
             diag=decision.diagnostics,
         )
         # disarmed after being armed (landed, crashed, even before the mission: PX4 lands a drone that lost its

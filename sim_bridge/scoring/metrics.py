@@ -82,8 +82,9 @@ def progress(track: TruthTrack, u_ref: np.ndarray) -> np.ndarray:
 
 
 def pair_distances(position: np.ndarray) -> np.ndarray:
-    """(T, N, N) horizontal centre distances, inf on the diagonal."""
-    d = np.linalg.norm(position[:, :, None, :2] - position[:, None, :, :2], axis=-1)
+    """(T, N, N) centre distances, inf on the diagonal: 3-D, as a collision is judged (two drones holding one
+    above the other are not a pair 0.01 m apart)."""
+    d = np.linalg.norm(position[:, :, None, :] - position[:, None, :, :], axis=-1)
     idx = np.arange(position.shape[1])
     d[:, idx, idx] = np.inf
     return d
@@ -114,9 +115,7 @@ def mission_window(track: TruthTrack, scenario: Scenario) -> tuple[int, int, boo
 def collision_events(track: TruthTrack, scenario: Scenario) -> tuple[set[tuple[int, int]], set[int]]:
     """Distinct pairs that came closer than 2r, and drones that touched a wall."""
     r = scenario.vehicle.radius
-    p = track.position
-    d = np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=-1)
-    pairs = {(int(i), int(j)) for _, i, j in np.argwhere(d < 2.0 * r) if i < j}
+    pairs = {(int(i), int(j)) for _, i, j in np.argwhere(pair_distances(track.position) < 2.0 * r) if i < j}
     walls = {int(i) for _, i in np.argwhere(obstacle_clearance(track.position, scenario) < 0.0)}
     return pairs, walls
 
