@@ -94,7 +94,7 @@ def test_the_numbers_agree_with_the_logged_trajectories(grid):
         raw = np.load(path)
         p, t = raw["position"], raw["t"]
         assert p.dtype == np.float64 and p.shape[1:] == (5, 3)
-        pairs = [np.linalg.norm(p[:, i, :2] - p[:, j, :2], axis=1).min() for i in range(5) for j in range(i + 1, 5)]
+        pairs = [np.linalg.norm(p[:, i] - p[:, j], axis=1).min() for i in range(5) for j in range(i + 1, 5)]  # 3-D
         assert float(row["min_separation_m"]) == min(pairs)
         arrived = int(np.argmax(np.all(p[:, :, 0] >= 4.0, axis=1)))
         assert float(row["travel_time_s"]) == t[arrived] - t[0]
