@@ -76,8 +76,8 @@ def test_erc_in_the_open_reaches_the_goal_and_the_metrics_agree_with_the_track(o
     m = f.metrics()
     assert f.done and m["reached_goal"] and m["success"]
     assert m["controller"] == "erc" and m["drones"] == 5 and m["scenario"] == "open-field"
-    p = f.track.position[..., :2]
-    # recompute by brute force from the track
+    p = f.track.position
+    # recompute by brute force from the track (separation in 3-D, as collisions)
     seps = [np.linalg.norm(p[:, i] - p[:, j], axis=1).min() for i in range(5) for j in range(i + 1, 5)]
     assert m["min_separation_m"] == pytest.approx(min(seps))
     first = next(k for k in range(len(f.track.t)) if np.all(p[k, :, 0] >= sc.mission.goal_line))
