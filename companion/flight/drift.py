@@ -5,7 +5,7 @@ fix while its velocity state lags, so for a second or so the reported position c
 the reported velocity does not show (PX4 SIH with the EKF2 settings: by 0.1 m/s in still legs of
 the reference recordings, 0.45 m/s in a passage). Whatever keeps the reported position off a wall
 must count on the rate it really changes at. `DriftTracker` measures that difference over the last
-`window_s`: the position's displacement over the window minus the reported velocity's integral
+WINDOW_S: the position's displacement over the window minus the reported velocity's integral
 over it, per second, bounded.
 """
 
@@ -23,12 +23,8 @@ MAX_DRIFT_MPS = 1.0  # beyond this the estimate is broken, and the position fail
 class DriftTracker:
     """Feed each tick's reported (t, position, velocity); `drift` is the (2,) horizontal rate difference."""
 
-    def __init__(self, window_s: float = WINDOW_S) -> None:
-        self.window_s = window_s
+    def __init__(self) -> None:
         self._samples: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
-
-    def reset(self) -> None:
-        self._samples.clear()
 
     def update(self, t: float, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
         p = np.asarray(position, dtype=float)[:2]
@@ -38,7 +34,7 @@ class DriftTracker:
         if self._samples and t <= self._samples[-1][0]:
             self._samples.clear()  # the clock went back (a new link, a reboot): start over
         self._samples.append((t, p, v))
-        while len(self._samples) > 2 and self._samples[1][0] <= t - self.window_s:
+        while len(self._samples) > 2 and self._samples[1][0] <= t - WINDOW_S:
             self._samples.popleft()
         t0, p0, _ = self._samples[0]
         span = t - t0
