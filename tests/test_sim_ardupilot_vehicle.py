@@ -34,6 +34,18 @@ def _speed(c: Client) -> float:
     return math.hypot(lp.vx, lp.vy)
 
 
+def _moved(c: Client, seconds: float) -> tuple[float, float]:
+    """Horizontal and vertical displacement (m) over the next `seconds`.
+
+    Standing still is judged by position: the reported velocity carries the estimate's noise
+    (+-0.2 m/s), so a speed threshold flickers while the vehicle is at rest.
+    """
+    a = c.msg("LOCAL_POSITION_NED")
+    c.pump(seconds)
+    b = c.msg("LOCAL_POSITION_NED")
+    return math.hypot(b.x - a.x, b.y - a.y), abs(b.z - a.z)
+
+
 @pytest.mark.timeout(30)
 def test_boot_overwrites_mode_and_prearm_waits_for_gps(tmp_path):
     """A mode set while booting is lost to STABILIZE; arming is refused with PreArm text until the EKF has GPS."""
@@ -74,7 +86,7 @@ def test_boot_overwrites_mode_and_prearm_waits_for_gps(tmp_path):
         stop_sim(sim)
 
 
-@pytest.mark.timeout(45)
+@pytest.mark.timeout(60)
 def test_guided_takeoff_velocity_and_timeout(tmp_path):
     """Takeoff in GUIDED (param7 above home); setpoints ignored until it is complete; stop GUID_TIMEOUT after the last."""
     sim = _ardupilot_sim(tmp_path, FLIGHT_BASE, boot_s=0.5, ekf_s=0.5)
@@ -107,10 +119,14 @@ def test_guided_takeoff_velocity_and_timeout(tmp_path):
         c.wait_for("braking after GUID_TIMEOUT", lambda: _speed(c) < 0.5 * flying, 4.0)
         assert 3.0 <= time.monotonic() - last <= 4.5
         assert c.mode() == "guided" and c.armed(), "the timeout stops the vehicle; it changes no mode"
-        c.wait_for("stopped", lambda: _speed(c) < 0.15, 6.0)
-        z = c.msg("GLOBAL_POSITION_INT").relative_alt
-        c.pump(1.0)
-        assert _speed(c) < 0.15 and abs(c.msg("GLOBAL_POSITION_INT").relative_alt - z) < 150
+        # PX4's velocity loop bleeds the last 0.1 m/s off slowly (../shared/px4-sih/README.md): wait for rest
+        seconds = 0
+        while (moved := _moved(c, 1.0))[0] >= 0.1:
+            seconds += 1
+            assert seconds < 12, f"still moving {moved[0]:.2f} m/s, 12 s after the stop"
+        assert moved[1] < 0.15, "the stop changed the altitude"
+        moved = _moved(c, 1.0)
+        assert moved[0] < 0.2 and moved[1] < 0.15, f"moved {moved} m in the second after coming to rest"
 
         assert c.set_mode("loiter") == ACCEPTED
         c.wait_for("LOITER", lambda: c.mode() == "loiter", 1.0)
