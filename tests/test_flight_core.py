@@ -292,11 +292,11 @@ def test_a_gap_too_narrow_for_the_position_uncertainty_ends_in_a_reported_hold_b
     assert wide and 1.0 <= float(wide[1]) < 1.2, why  # (72 rays at 1 m see the entrance's corners to 0.15 m)
 
 
-def test_a_funnel_too_narrow_ahead_ends_in_a_hold_while_there_is_still_room_to_stop():
+def test_a_funnel_too_narrow_ahead_ends_in_a_hold_as_soon_as_the_drone_sees_it():
     """Walls closing in from 1.5 m wide at x = 0 by 0.3 m per m; a 0.2 m drone with a 0.05 m margin and a 0.1 m
-    sigma needs 0.9 m. At x = 1 the passage is still 1.2 m wide: hovering there the drone flies on, but at 1 m/s
-    it holds, because it would only stop at x = 2.1 (0.82 s latency, then 2 m/s^2), where it is 0.88 m wide.
-    Before, the hold came at x = 2, where the width itself fell to 0.9 m, with a metre of braking still to go."""
+    sigma needs 0.9 m, which the funnel has at x = 2. At x = -1.5 the drone senses nothing under 1.05 m and
+    flies on; hovering at x = 0.5, 1.35 m wide, it sees the part under 0.9 m and holds, 1.5 m before it: a
+    hold in the funnel's narrow end would leave it only the margins the gap lacked (on PX4 SIH stock, a wall)."""
     walls = [np.array([[0.0, 0.75], [4.0, 0.15], [4.0, 3.0], [0.0, 3.0]]),
              np.array([[0.0, -0.75], [4.0, -0.15], [4.0, -3.0], [0.0, -3.0]])]  # fmt: skip
 
@@ -306,16 +306,15 @@ def test_a_funnel_too_narrow_ahead_ends_in_a_hold_while_there_is_still_room_to_s
         )
         return FlightCore(settings, Fixed((0.5, 0.0, 0.0)), phase=Phase.MISSION)
 
-    at_x1 = replace(vehicle(0.0, x=1.0), position_sigma=0.1)
-    hovering = funnel_core()
-    hovering.tick(TickInputs(0.0, 0.0, at_x1))
-    assert hovering.phase == Phase.MISSION
-    moving = funnel_core()
-    tick = moving.tick(TickInputs(0.0, 0.0, replace(at_x1, velocity=np.array([1.0, 0.0, 0.0]))))
-    assert moving.phase == Phase.FAILSAFE
+    far = funnel_core()
+    tick = far.tick(TickInputs(0.0, 0.0, replace(vehicle(0.0, x=-1.5), position_sigma=0.1)))
+    assert far.phase == Phase.MISSION and tick.command[0] > 0.0
+    near = funnel_core()
+    tick = near.tick(TickInputs(0.0, 0.0, replace(vehicle(0.0, x=0.5), position_sigma=0.1)))
+    assert near.phase == Phase.FAILSAFE
     why = [e.fields["why"] for e in tick.events if e.kind == "phase"][0]
     wide = re.match(r"passage ahead too narrow: ([\d.]+) m wide, 0.90 m needed", why)
-    assert wide and 0.8 <= float(wide[1]) < 0.9, why
+    assert wide and float(wide[1]) < 0.9, why
 
 
 def test_a_configured_position_sigma_replaces_the_autopilots_report():

@@ -39,12 +39,12 @@ from companion.flight.lifecycle import REQUEST_WANT, STREAMING, Phase, Verdict, 
 from companion.flight.settings import SCAN_MAX_AGE_S, FlightSettings
 from companion.flight.state import VehicleState
 from companion.geometry import ray_distances
-from companion.safety.filter import FilteredCommand, SafetyEnvelope, SafetyFilter
+from companion.safety.filter import FilteredCommand, SafetyFilter
 
 RETRY_S = 1.0  # a phase's command is resent at most this often while the phase lasts
 HOLD_GAIN = 1.0  # 1/s: assembling, back to where offboard began (a zero velocity setpoint drifts on PX4)
 HOLD_SPEED = 0.5  # m/s, the most that correction asks for
-GAP_STEP_M = 0.25  # the passage ahead is checked for its width this often along the way to a stop
+GAP_STEP_M = 0.25  # the passage ahead is checked for its width this often along the sensing range
 VIRTUAL_RAYS = np.linspace(0.0, 2.0 * np.pi, 72, endpoint=False)  # as the 72 sectors of OBSTACLE_DISTANCE
 
 
@@ -349,18 +349,15 @@ class FlightCore:
         return brake, elapsed
 
     def _gap(self, obs: Observation) -> tuple[float, float] | None:
-        """The narrowest passage width (the controllers' estimate, `control.width`) from here to where a hold
-        asked now would have stopped the drone, and the width one drone needs: its body, and with the filter on
-        its margin and sigma_k sigmas, on each side. The width here alone is not enough: in a funnel it shrinks
-        to what the drone needs just where the drone no longer has room to stop (seen on PX4 SIH: a hold at
-        1.46 m of 1.46 m needed, 0.5 m of braking further on, and a wall)."""
+        """The narrowest passage width (the controllers' estimate, `control.width`) along the travel line as far
+        as the drone senses, and the width one drone needs: its body, and with the filter on its margin and
+        sigma_k sigmas, on each side. The drone holds as soon as it sees a gap it cannot pass, while it is as far
+        from it as it can be: on PX4 SIH with stock EKF2, a drone that held only once the gap was within its
+        stopping distance stood in the funnel's narrow end, 0.38 m from a wall by its estimate, which was 0.6 m
+        off, and touched the wall."""
         s = self.settings.setup
         env = self.settings.envelope
-        speed = max(float(np.dot(obs.velocity[:2], s.u_ref)), 0.0)
-        brake = (env or SafetyEnvelope()).brake_accel
-        stop = speed * s.response.latency + speed * speed / (2.0 * brake)
-        reach = min(stop, s.sensing_range)
-        stations = np.append(np.arange(0.0, reach, GAP_STEP_M), reach)
+        stations = np.append(np.arange(0.0, s.sensing_range, GAP_STEP_M), s.sensing_range)
         ahead = narrowest_width(obs.position, obs.obstacle_points, s.u_ref, s.sensing_range, stations)
         if ahead is None:
             return None
