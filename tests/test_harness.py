@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from companion.control.erc import ErcController
-from companion.flight.state import VehicleState
+from companion.flight.lifecycle import Want
+from companion.flight.state import FlightMode, VehicleState
 from companion.geometry import polygon_edges, ray_distances
 from companion.scenario import ObstacleSpec, load_scenario
 from sim_bridge.eval import harness
@@ -62,6 +63,7 @@ def test_the_velocity_loop_flies_on_the_estimate_as_px4_does():
     vehicle settles at 0.9 m/s (and the core's copy of PX4's integrator, summed from the reports, stays PX4's)."""
 
     class Fast:
+        position = np.zeros(3)
         velocity = np.array([0.1, 0.0, 0.0])
 
     plant = PointMasses(np.zeros((1, 3)), 0.1, PLANT_RESPONSE, 3.0, 4.0, 5, 0, errors=[Fast()])
@@ -69,6 +71,25 @@ def test_the_velocity_loop_flies_on_the_estimate_as_px4_does():
     for k in range(400):  # 40 s: the slow integrator pole (~0.15 /s) settles
         plant.run_until(0.1 * (k + 1))
     assert plant.state.vel[0] == pytest.approx([0.9, 0.0, 0.0], abs=0.01)
+
+
+def test_a_drone_handed_to_its_autopilot_holds_where_it_was_by_its_estimate():
+    """PX4's Hold keeps its estimated position, so the truth wanders with the estimate's error, not further. PX4
+    SIH with stock EKF2, held 85 s: the truth up to 1.9 m from where the estimate hovered on average. Here, at
+    gps-stock, 85 s for each of 5 vehicles: within 1.6 m, 0.65 m on average. A hold that only zeroed the
+    velocity on that estimate random-walked off: 7.3 m, 5 m on average."""
+    for seed in range(1, 6):
+        error = EstimateError(GRADES["gps-stock"], (seed, 0))
+        plant = PointMasses(np.array([[0.0, 0.0, 5.0]]), 0.1, PLANT_RESPONSE, 3.0, 4.0, 5, 0, errors=[error])
+        plant.carry_out(0, Want("set_mode", FlightMode.HOLD), 0.0)
+        held = plant.estimated()[0].copy()
+        away = []
+        for k in range(1, 851):
+            plant.setpoints([np.array([1.0, 0.0, 0.0])], 0.1 * k)  # a stale offboard setpoint: not flown in hold
+            plant.run_until(0.1 * k)
+            error.step(0.1)
+            away.append(np.linalg.norm(plant.state.pos[0] - held))
+        assert max(away) < 2.5 and np.mean(away) < 1.0, (seed, max(away), np.mean(away))
 
 
 def test_erc_in_the_open_reaches_the_goal_and_the_metrics_agree_with_the_track(open_flight):

@@ -10,8 +10,12 @@ as the multi-process SIL, at a fraction of its cost.
   integrator state per axis, its delay; the vertical axis with MPC_Z_VEL_*_ACC; the PID on the
   velocity the vehicle reports, its estimate, as PX4's closes on its EKF's), horizontal /
   vertical acceleration bounded, integrated in `substeps` per control period; `response =
-  None` is the ideal plant (velocity = command at once, no acceleration bound). The drones start in the air, in the mission; a drone its core
-  hands to the autopilot (a failsafe, the goal's hold) brakes to a hover.
+  None` is the ideal plant (velocity = command at once, no acceleration bound). The drones start
+  in the air, in the mission; a drone its core hands to the autopilot (a failsafe, the goal's
+  hold) holds the estimated position it was handed over at, as PX4's Hold does (MPC_XY_P,
+  MPC_Z_P on its estimate). A velocity-zero hold would be no hold: with its velocity loop closed
+  on an estimate whose velocity is off, the truth random-walks away (gps-stock: 2.4 m into a
+  wall within a minute of a narrow-gap hold).
 - Control at 1/dt (10 Hz), as `sim_bridge.eval.loop` describes; commands can take effect
   `command_delay` ticks late.
 - `safety`: the drones' `[safety]` section (default: a SIL drone's, the safety filter on);
@@ -59,8 +63,10 @@ from sim_bridge.scoring.metrics import (
 )
 from sim_bridge.scoring.truth import TruthTrack
 from sim_bridge.sim.estimate import EstimateError
+from sim_bridge.sim.params import Params
 
 PLANT_RESPONSE = PX4_DEFAULT  # the lagged plant's horizontal axes
+HOLD = Params()  # PX4's defaults for its position hold (MPC_XY_P, MPC_Z_P, MPC_XY_CRUISE)
 PLANT_RESPONSE_Z = VelocityResponse(kp=4.0, ki=2.0, kd=0.0)  # MPC_Z_VEL_P_ACC / _I_ / _D_ on SIH's drag
 PLANT_MAX_ACCEL_XY = 3.0  # m/s^2
 PLANT_MAX_ACCEL_Z = 4.0
@@ -213,7 +219,7 @@ class Plant:
 
 class PointMasses:
     """The harness' plant: N point masses (see the module docstring) with an autopilot each that flies
-    offboard setpoints and, in any other mode (a failsafe's hold or land, the goal's hold), brakes to a hover."""
+    offboard setpoints and, in any other mode (a failsafe's hold or land, the goal's hold), holds position."""
 
     def __init__(
         self,
@@ -230,6 +236,7 @@ class PointMasses:
         self.errors = errors  # the vehicles' estimate errors, which their velocity loops fly on
         self.state = Plant(start.astype(float), np.zeros((n, 3)), np.zeros((n, 3)))
         self.modes = [FlightMode.OFFBOARD] * n
+        self._anchor = self.estimated()  # where each autopilot holds once out of offboard
         self.h, self.substeps = dt / substeps, substeps
         self.response, self.a_xy, self.a_z, self.delay = response, a_xy, a_z, delay
         lag = 0 if response is None else int(round(response.delay / self.h))
@@ -242,18 +249,31 @@ class PointMasses:
         mode = self.modes[i]
         return VehicleState(now, mode, mode.value, True, True, self.state.pos[i].copy(), self.state.vel[i].copy())
 
+    def estimated(self) -> np.ndarray:
+        """(N, 3) the positions the autopilots believe they are at."""
+        if self.errors is None:
+            return self.state.pos.copy()
+        return self.state.pos + np.array([e.position for e in self.errors])
+
     def carry_out(self, i: int, want: Want, now: float) -> Answer:
+        was = self.modes[i]
         if want.kind == "set_mode" and want.mode is not None:
             self.modes[i] = want.mode
         elif want.kind == "land":
             self.modes[i] = FlightMode.LAND
+        if was == FlightMode.OFFBOARD and self.modes[i] != FlightMode.OFFBOARD:
+            self._anchor[i] = self.estimated()[i]
         return Answer(0, True, "ACCEPTED")
 
     def setpoints(self, commands: list[np.ndarray | None], now: float) -> None:
+        back = self._anchor - self.estimated()
+        hold = np.column_stack([HOLD.pos_gain_xy * back[:, :2], HOLD.pos_gain_z * back[:, 2]])
+        fast = np.hypot(hold[:, 0], hold[:, 1]) / HOLD.cruise_speed
+        hold[:, :2] /= np.maximum(fast, 1.0)[:, None]
         cmds = np.array(
             [
-                c if c is not None and m == FlightMode.OFFBOARD else np.zeros(3)
-                for c, m in zip(commands, self.modes, strict=True)
+                hold[i] if m != FlightMode.OFFBOARD else np.zeros(3) if c is None else c
+                for i, (c, m) in enumerate(zip(commands, self.modes, strict=True))
             ]
         )
         self._pending.append(cmds)
