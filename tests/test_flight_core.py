@@ -277,26 +277,37 @@ def corridor_core(safety: SafetySection | None = None):
     return FlightCore(settings, Fixed((0.5, 0.0, 0.0)), phase=Phase.MISSION)
 
 
-def test_a_gap_too_narrow_for_the_position_uncertainty_ends_in_a_reported_hold_before_it():
+def test_a_gap_too_narrow_for_the_position_uncertainty_ends_in_a_reported_wait_before_it():
     """1 m is 0.5 m to spare for a 0.2 m drone with a 0.05 m margin: enough at a reported sigma of 0.05 m (0.2 m
-    more each side), not at 0.2 m (0.8 m more): that drone holds where it is, before the walls."""
+    more each side), not at 0.2 m (0.8 m more): that drone waits where it is, before the walls, in offboard (no
+    request), streaming its hold through the filter; the other failsafes and the operator still reach it."""
     fine = corridor_core()
     tick = fine.tick(TickInputs(0.0, 0.0, replace(vehicle(0.0), position_sigma=0.05)))
     assert fine.phase == Phase.MISSION and tick.command[0] > 0.0
     c = corridor_core()
     tick = c.tick(TickInputs(0.0, 0.0, replace(vehicle(0.0), position_sigma=0.2)))
-    assert c.phase == Phase.FAILSAFE and tick.command is None
-    assert [(r.want.kind, r.want.mode) for r in tick.requests] == [("set_mode", FlightMode.HOLD)]
+    assert c.phase == Phase.WAITING and tick.requests == ()
+    assert tick.command is not None and np.linalg.norm(tick.command) < 0.05
     why = [e.fields["why"] for e in tick.events if e.kind == "phase"][0]
     wide = re.match(r"passage ahead too narrow: ([\d.]+) m wide, 1.30 m needed with the position uncertainty", why)
     assert wide and 1.0 <= float(wide[1]) < 1.2, why  # (72 rays at 1 m see the entrance's corners to 0.15 m)
+    carried = c.tick(TickInputs(0.1, 0.1, replace(vehicle(0.1, x=0.4), position_sigma=0.2)))
+    assert c.phase == Phase.WAITING and carried.command[0] < -0.3, "braking on, it comes back to where it stopped"
+    low = c.tick(TickInputs(0.2, 0.2, replace(vehicle(0.2, x=0.4), position_sigma=0.2, battery_pct=5.0)))
+    assert c.phase == Phase.FAILSAFE and [r.want.kind for r in low.requests] == ["land"]
+    other = corridor_core()
+    other.tick(TickInputs(0.0, 0.0, replace(vehicle(0.0), position_sigma=0.2)))
+    held = other.tick(TickInputs(0.1, 0.1, replace(vehicle(0.1), position_sigma=0.2), operator=("hold",)))
+    assert other.phase == Phase.HOLDING and [(r.want.kind, r.want.mode) for r in held.requests] == [
+        ("set_mode", FlightMode.HOLD)
+    ]
 
 
-def test_a_funnel_too_narrow_ahead_ends_in_a_hold_as_soon_as_the_drone_sees_it():
+def test_a_funnel_too_narrow_ahead_ends_in_a_wait_as_soon_as_the_drone_sees_it():
     """Walls closing in from 1.5 m wide at x = 0 by 0.3 m per m; a 0.2 m drone with a 0.05 m margin and a 0.1 m
     sigma needs 0.9 m, which the funnel has at x = 2. At x = -1.5 the drone senses nothing under 1.05 m and
-    flies on; hovering at x = 0.5, 1.35 m wide, it sees the part under 0.9 m and holds, 1.5 m before it: a
-    hold in the funnel's narrow end would leave it only the margins the gap lacked (on PX4 SIH stock, a wall)."""
+    flies on; hovering at x = 0.5, 1.35 m wide, it sees the part under 0.9 m and waits, 1.5 m before it: a
+    wait in the funnel's narrow end would leave it only the margins the gap lacked (on PX4 SIH stock, a wall)."""
     walls = [np.array([[0.0, 0.75], [4.0, 0.15], [4.0, 3.0], [0.0, 3.0]]),
              np.array([[0.0, -0.75], [4.0, -0.15], [4.0, -3.0], [0.0, -3.0]])]  # fmt: skip
 
@@ -311,7 +322,7 @@ def test_a_funnel_too_narrow_ahead_ends_in_a_hold_as_soon_as_the_drone_sees_it()
     assert far.phase == Phase.MISSION and tick.command[0] > 0.0
     near = funnel_core()
     tick = near.tick(TickInputs(0.0, 0.0, replace(vehicle(0.0, x=0.5), position_sigma=0.1)))
-    assert near.phase == Phase.FAILSAFE
+    assert near.phase == Phase.WAITING
     why = [e.fields["why"] for e in tick.events if e.kind == "phase"][0]
     wide = re.match(r"passage ahead too narrow: ([\d.]+) m wide, 0.90 m needed", why)
     assert wide and float(wide[1]) < 0.9, why
@@ -326,4 +337,4 @@ def test_a_configured_position_sigma_replaces_the_autopilots_report():
     assert tick.record is not None and tick.record.sigma == 0.05  # the flight log says which sigma was flown
     careful = corridor_core(SafetySection(position_sigma_m=0.2))
     careful.tick(TickInputs(0.0, 0.0, replace(vehicle(0.0), position_sigma=0.05)))
-    assert careful.phase == Phase.FAILSAFE
+    assert careful.phase == Phase.WAITING

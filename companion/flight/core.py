@@ -34,7 +34,7 @@ from companion.control.response import ResponseShaper
 from companion.control.types import Controller, ControllerSetup, Decision, NeighbourState, Observation
 from companion.control.width import narrowest_width
 from companion.flight.drift import DriftTracker
-from companion.flight.failsafes import BRAKE, Action, Failsafes
+from companion.flight.failsafes import BRAKE, WAIT, Action, Failsafes
 from companion.flight.lifecycle import REQUEST_WANT, STREAMING, Phase, Verdict, Want, advance, operator_verdict
 from companion.flight.settings import SCAN_MAX_AGE_S, FlightSettings
 from companion.flight.state import VehicleState
@@ -42,7 +42,7 @@ from companion.geometry import ray_distances
 from companion.safety.filter import FilteredCommand, SafetyFilter
 
 RETRY_S = 1.0  # a phase's command is resent at most this often while the phase lasts
-HOLD_GAIN = 1.0  # 1/s: assembling, back to where offboard began (a zero velocity setpoint drifts on PX4)
+HOLD_GAIN = 1.0  # 1/s: assembling or waiting, back to where it began (a zero velocity setpoint drifts on PX4)
 HOLD_SPEED = 0.5  # m/s, the most that correction asks for
 GAP_STEP_M = 0.25  # the passage ahead is checked for its width this often along the sensing range
 VIRTUAL_RAYS = np.linspace(0.0, 2.0 * np.pi, 72, endpoint=False)  # as the 72 sectors of OBSTACLE_DISTANCE
@@ -168,7 +168,7 @@ class FlightCore:
         self._next_try = -math.inf
         self._takeoff_accepted = False
         self._was_armed = False  # once disarmed again (landed, crashed), it stops publishing its state
-        self._anchor: np.ndarray | None = None  # where assembling holds
+        self._anchor: np.ndarray | None = None  # where assembling or waiting holds
         self._shaper = ResponseShaper(settings.setup.response)  # PX4's velocity integrator, tracked
         self._drift = DriftTracker()  # the estimate's position running beyond its velocity
 
@@ -201,7 +201,11 @@ class FlightCore:
         if self.phase == Phase.MISSION:
             ok = decision.status == "ok" and decide_s <= self.settings.setup.dt
             action = self.failsafes.check(inp.now, position, v.battery_pct, len(inp.neighbours), ok, self._gap(obs))
-        if action is not None and action.kind != BRAKE:
+        elif self.phase == Phase.WAITING:  # the other failsafes still watch a drone waiting before a gap
+            action = self.failsafes.check(inp.now, position, v.battery_pct, len(inp.neighbours), True)
+        if action is not None and action.kind == WAIT:
+            self._enter(Phase.WAITING, f"{action.why}: wait", inp.now, events)
+        elif action is not None and action.kind != BRAKE:
             self._enter(Phase.FAILSAFE, f"{action.why}: {action.kind}", inp.now, events)
             requests.append(self._request(REQUEST_WANT[action.kind]))
         else:
@@ -209,11 +213,11 @@ class FlightCore:
             self._advance(inp.now, v, at_goal, unassembled, events, requests)
         kept: FilteredCommand | None = None
         command: np.ndarray | None = None
-        if self.phase == Phase.ASSEMBLING and self._anchor is None:
+        if self.phase in (Phase.ASSEMBLING, Phase.WAITING) and self._anchor is None:
             self._anchor = position.copy()
-        if self.phase in (Phase.MISSION, Phase.ASSEMBLING):
+        if self.phase in (Phase.MISSION, Phase.ASSEMBLING, Phase.WAITING):
             s = self.settings
-            if self.phase == Phase.ASSEMBLING and self._anchor is not None:
+            if self.phase != Phase.MISSION and self._anchor is not None:
                 back = HOLD_GAIN * (self._anchor - position)
                 wanted = back * min(1.0, HOLD_SPEED / max(float(np.linalg.norm(back)), 1e-9))
             else:

@@ -9,7 +9,7 @@ companion's, checked while it flies the mission, in order of severity:
   a stop), hold if it lasts longer than the configured time;
 - every neighbour lost (after having had some) -> hold, or continue alone (per config);
 - the passage ahead narrower than one drone needs with its position uncertainty (its body, the
-  filter's margin and sigma_k reported sigmas on each side) -> hold before it: a gap the estimate says
+  filter's margin and sigma_k reported sigmas on each side) -> wait before it: a gap the estimate says
   fits may not fit the truth, and a drone that squeezed in would trust walls it cannot place.
 """
 
@@ -35,12 +35,13 @@ class SafetyLimits:
 
 @dataclass(frozen=True)
 class Action:
-    kind: str  # "land", "rtl", "hold" (hands off after it) or "brake" (replace this tick's command)
+    kind: str  # "land", "rtl", "hold" (hands off after it), "wait" (hold in offboard) or "brake" (this tick's command)
     why: str
 
 
 BRAKE = "brake"
-NARROW_GAP = "passage ahead too narrow:"  # the start of a narrow-gap hold's reason (the SIL's metrics look for it)
+WAIT = "wait"
+NARROW_GAP = "passage ahead too narrow:"  # the start of a narrow-gap wait's reason (the SIL's metrics look for it)
 
 
 class Failsafes:
@@ -79,7 +80,7 @@ class Failsafes:
             return Action(BRAKE, "controller failed or overran: braking")
         if gap is not None and gap[0] < gap[1]:
             return Action(
-                "hold", f"{NARROW_GAP} {gap[0]:.2f} m wide, {gap[1]:.2f} m needed with the position uncertainty"
+                WAIT, f"{NARROW_GAP} {gap[0]:.2f} m wide, {gap[1]:.2f} m needed with the position uncertainty"
             )
         self._had_neighbours |= neighbours > 0
         if self.swarm_size > 1 and self._had_neighbours and neighbours == 0 and lim.on_neighbours_lost == "hold":

@@ -12,7 +12,10 @@ commanding and never takes the vehicle back by itself:
 - someone else changes the mode (pilot, ground station, the autopilot's own failsafe)
   -> overridden;
 - one of the companion's own failsafes (`failsafes.py`) -> failsafe, after asking for
-  hold, land or RTL.
+  hold, land or RTL; or, before a gap too narrow for the position uncertainty, -> waiting: the drone
+  holds in offboard where it stopped, its safety filter still keeping walls and neighbours (PX4's
+  Hold knows neither, and on SIH with stock EKF2 its truth wandered 1.9 m in 85 s), until the
+  operator lands, returns or holds it.
 
 The operator (`swarm-ctl`) can start, hold, land or RTL any drone; `operator_verdict`
 says what each command does in each phase. `advance` is the rest of the machine: from the
@@ -44,6 +47,7 @@ class Phase(StrEnum):
     ENTERING_OFFBOARD = "entering_offboard"
     ASSEMBLING = "assembling"  # in offboard at altitude, holding until the whole swarm is
     MISSION = "mission"
+    WAITING = "waiting"  # before a gap too narrow for its position uncertainty: holding in offboard, filter on
     AT_GOAL = "at_goal"
     DONE = "done"
     LINK_LOST = "link_lost"
@@ -56,9 +60,9 @@ class Phase(StrEnum):
 
 
 # phases in which this companion streams velocity setpoints
-STREAMING = frozenset({Phase.PRIMING, Phase.ENTERING_OFFBOARD, Phase.ASSEMBLING, Phase.MISSION})
+STREAMING = frozenset({Phase.PRIMING, Phase.ENTERING_OFFBOARD, Phase.ASSEMBLING, Phase.MISSION, Phase.WAITING})
 # phases in which the vehicle is expected to be in offboard, so another mode means an override
-OFFBOARD_EXPECTED = frozenset({Phase.ASSEMBLING, Phase.MISSION})
+OFFBOARD_EXPECTED = frozenset({Phase.ASSEMBLING, Phase.MISSION, Phase.WAITING})
 # modes the companion never asks for: the vehicle in one is a pilot's (manual, altitude, position) or its
 # autopilot's own failsafe or mission (land, rtl, mission)
 OTHERS_MODES = frozenset({FlightMode.MANUAL, FlightMode.ALTITUDE, FlightMode.POSITION, FlightMode.MISSION,

@@ -30,7 +30,7 @@ from sim_bridge.sil.inject import FaultInjector
 RECOVERED_M = 1.0
 AIRBORNE_M = 1.0  # the minimum separation counts pairs both at least this high (not one flying over a wreck)
 SAFE_TOUCHDOWN_MPS = 2.0  # PX4 lands at MPC_LAND_SPEED (0.7 m/s); a falling quad hits far harder
-COMPANION_FAILSAFES = frozenset({"failsafe", "overridden", "link_lost"})
+COMPANION_FAILSAFES = frozenset({"failsafe", "waiting", "overridden", "link_lost"})
 # the simulator's autopilot events worth a row: failsafes, injected failures, crashes and landings
 _SIM_EVENT = re.compile(r"^swarm-sim: vehicle (\d+): (.*(?:lost|failure injected|crashed|landed|disarm|battery).*)$")
 # faults after which every drone's formation is judged (they disturb the neighbours too), else the target's

@@ -61,9 +61,9 @@ PROGRESS_S = 1.0  # how often the flight's progress is reported
 DRONES_READY_TIMEOUT_S = 60.0
 DRONES_READY_S_PER_DRONE = 5.0
 POLL_S = 0.25
-# lifecycle phases (companion.flight.lifecycle.TERMINAL) in which a drone flies no more by itself: when
-# every drone is in one, the flight is over (e.g. all held by their controller-overrun failsafe)
-STOPPED_PHASES = frozenset({"done", "overridden", "failsafe", "failed"})
+# lifecycle phases (companion.flight.lifecycle.TERMINAL, and waiting before a gap) in which a drone flies no
+# more by itself: when every drone is in one, the flight is over (e.g. all held by their overrun failsafe)
+STOPPED_PHASES = frozenset({"done", "overridden", "failsafe", "failed", "waiting"})
 # The simulator stands in for N autopilots, each on its own board: the companions it serves share its
 # cores here and must not starve it (a stalled loop skips physics and times out offboard links). It
 # runs at this niceness when the launcher may raise priority (root or CAP_SYS_NICE), else as usual.
