@@ -303,6 +303,23 @@ def test_a_gap_too_narrow_for_the_position_uncertainty_ends_in_a_reported_wait_b
     ]
 
 
+def test_a_drone_that_hears_a_neighbour_waiting_before_a_gap_waits_too():
+    """The swarm stops together: in the harness at gps-stock, drones pressing on towards those waiting pushed them
+    4 m on into passage 1's funnel, one into its wall."""
+    c = corridor_core()
+    ahead = replace(peer(3, 0.0, True, x=1.5), waiting=True, cooperative=False)
+    tick = c.tick(TickInputs(0.0, 0.0, replace(vehicle(0.0, x=-2.0), position_sigma=0.05), neighbours=(ahead,)))
+    assert c.phase == Phase.WAITING and tick.requests == ()
+    assert [e.fields["why"] for e in tick.events if e.kind == "phase"] == [
+        "passage ahead too narrow: drone 3 waiting before it: wait"
+    ]
+    free = corridor_core()
+    free.tick(
+        TickInputs(0.0, 0.0, replace(vehicle(0.0, x=-2.0), position_sigma=0.05), neighbours=(peer(3, 0.0, True),))
+    )
+    assert free.phase == Phase.MISSION
+
+
 def test_a_funnel_too_narrow_ahead_ends_in_a_wait_as_soon_as_the_drone_sees_it():
     """Walls closing in from 1.5 m wide at x = 0 by 0.3 m per m; a 0.2 m drone with a 0.05 m margin and a 0.1 m
     sigma needs 0.9 m, which the funnel has at x = 2. At x = -1.5 the drone senses nothing under 1.05 m and

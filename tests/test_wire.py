@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import struct
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -98,6 +99,9 @@ def test_to_neighbour_gives_the_controller_view():
     assert n.drone_id == 4 and n.mode == "tailgating" and n.kappa == pytest.approx(0.75)
     assert n.position.shape == (3,) and n.trajectory.shape == (3, 3)
     np.testing.assert_allclose(n.position_at(n.t + 0.3), m.trajectory[0], rtol=1e-6)
+    assert not n.waiting and not n.cooperative
+    waiting = decode_state(encode_state(replace(m, health=int(Health.OFFBOARD | Health.WAITING)))).to_neighbour()
+    assert waiting.waiting and not waiting.cooperative  # waiting before a gap: makes no room, the others wait
 
 
 def test_truncated_payloads_raise_truncated():

@@ -47,6 +47,7 @@ class Health(enum.IntFlag):
     GOAL_REACHED = 1 << 5
     POSITION_OK = 1 << 6  # position is placed in the shared frame (trust it for separation)
     STARTING = 1 << 7  # started, on its way into the mission (arming, taking off, entering offboard): wait for it
+    WAITING = 1 << 8  # waiting before a passage too narrow for its position uncertainty: the others wait too
 
 
 class WireError(ValueError):
@@ -103,7 +104,8 @@ class StateMessage:
     trajectory_dt: float = 0.0
 
     def to_neighbour(self) -> NeighbourState:
-        """The controller's view of this message (drops seq; of health, only whether the drone is in its mission)."""
+        """The controller's view of this message (drops seq; of health, whether it is in its mission, starting or
+        waiting)."""
         return NeighbourState(
             drone_id=self.drone_id,
             t=self.t,
@@ -115,6 +117,7 @@ class StateMessage:
             trajectory_dt=float(self.trajectory_dt),
             cooperative=bool(self.health & Health.IN_MISSION),
             starting=bool(self.health & Health.STARTING),
+            waiting=bool(self.health & Health.WAITING),
         )
 
 

@@ -35,6 +35,8 @@ class NeighbourState:
     cooperative: bool = True
     # started and on its way into the mission (arming, taking off, entering the flying mode): the others wait for it
     starting: bool = False
+    # waiting before a passage too narrow for its position uncertainty: the others in the mission wait too
+    waiting: bool = False
 
     def position_at(self, t: float) -> np.ndarray:
         """Where this neighbour is expected at time t: its shared prediction, else constant velocity."""

@@ -345,6 +345,8 @@ class Companion:
             health |= Health.IN_MISSION
         if self.phase in ON_THE_WAY_UP:
             health |= Health.STARTING
+        if self.phase == Phase.WAITING:
+            health |= Health.WAITING
         if self.phase in (Phase.AT_GOAL, Phase.DONE):
             health |= Health.GOAL_REACHED
         self._seq += 1

@@ -200,7 +200,10 @@ class FlightCore:
         action: Action | None = None
         if self.phase == Phase.MISSION:
             ok = decision.status == "ok" and decide_s <= self.settings.setup.dt
-            action = self.failsafes.check(inp.now, position, v.battery_pct, len(inp.neighbours), ok, self._gap(obs))
+            waiting = tuple(n.drone_id for n in inp.neighbours if n.waiting)
+            action = self.failsafes.check(
+                inp.now, position, v.battery_pct, len(inp.neighbours), ok, self._gap(obs), waiting
+            )
         elif self.phase == Phase.WAITING:  # the other failsafes still watch a drone waiting before a gap
             action = self.failsafes.check(inp.now, position, v.battery_pct, len(inp.neighbours), True)
         if action is not None and action.kind == WAIT:

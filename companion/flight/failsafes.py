@@ -10,7 +10,9 @@ companion's, checked while it flies the mission, in order of severity:
 - every neighbour lost (after having had some) -> hold, or continue alone (per config);
 - the passage ahead narrower than one drone needs with its position uncertainty (its body, the
   filter's margin and sigma_k reported sigmas on each side) -> wait before it: a gap the estimate says
-  fits may not fit the truth, and a drone that squeezed in would trust walls it cannot place.
+  fits may not fit the truth, and a drone that squeezed in would trust walls it cannot place; and a
+  neighbour waiting so -> wait too: the swarm stops together (the harness at gps-stock: drones pressing
+  on into waiting ones pushed them 4 m on into passage 1's funnel, and one into its wall).
 """
 
 from __future__ import annotations
@@ -61,8 +63,10 @@ class Failsafes:
         neighbours: int,
         controller_ok: bool,
         gap: tuple[float, float] | None = None,
+        waiting: tuple[int, ...] = (),
     ) -> Action | None:
-        """`gap`: the passage width ahead and the width this drone needs to pass it, m (None: no passage)."""
+        """`gap`: the passage width ahead and the width this drone needs to pass it, m (None: no passage);
+        `waiting`: the neighbours waiting before a passage too narrow for them."""
         lim = self.limits
         if battery_pct is not None and battery_pct < lim.battery_min_pct:
             return Action(lim.on_low_battery, f"battery {battery_pct:.0f} % below {lim.battery_min_pct:g} %")
@@ -82,6 +86,8 @@ class Failsafes:
             return Action(
                 WAIT, f"{NARROW_GAP} {gap[0]:.2f} m wide, {gap[1]:.2f} m needed with the position uncertainty"
             )
+        if waiting:
+            return Action(WAIT, f"{NARROW_GAP} drone {', '.join(map(str, waiting))} waiting before it")
         self._had_neighbours |= neighbours > 0
         if self.swarm_size > 1 and self._had_neighbours and neighbours == 0 and lim.on_neighbours_lost == "hold":
             return Action("hold", "every neighbour lost")

@@ -230,6 +230,7 @@ def fly_loop(
                         d.trajectory_dt,
                         flying,
                         core.phase in ON_THE_WAY_UP,
+                        core.phase == Phase.WAITING,
                     )
                 )
         published.append(now_states)
