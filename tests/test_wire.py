@@ -21,6 +21,7 @@ from companion.bus.wire import (
     TruncatedPayload,
     WireEncodeError,
     WireError,
+    decode_neighbour,
     decode_state,
     encode_state,
 )
@@ -100,8 +101,9 @@ def test_to_neighbour_gives_the_controller_view():
     assert n.position.shape == (3,) and n.trajectory.shape == (3, 3)
     np.testing.assert_allclose(n.position_at(n.t + 0.3), m.trajectory[0], rtol=1e-6)
     assert not n.waiting and not n.cooperative
-    waiting = decode_state(encode_state(replace(m, health=int(Health.OFFBOARD | Health.WAITING)))).to_neighbour()
-    assert waiting.waiting and not waiting.cooperative  # waiting before a gap: makes no room, the others wait
+    data = encode_state(replace(m, health=int(Health.OFFBOARD | Health.WAITING)))
+    for waiting in (decode_state(data).to_neighbour(), decode_neighbour(data)[0]):  # both receive paths
+        assert waiting.waiting and not waiting.cooperative  # waiting before a gap: makes no room, the others wait
 
 
 def test_truncated_payloads_raise_truncated():

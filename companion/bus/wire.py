@@ -106,19 +106,35 @@ class StateMessage:
     def to_neighbour(self) -> NeighbourState:
         """The controller's view of this message (drops seq; of health, whether it is in its mission, starting or
         waiting)."""
-        return NeighbourState(
-            drone_id=self.drone_id,
-            t=self.t,
-            position=np.asarray(self.position, dtype=float).reshape(3),
-            velocity=np.asarray(self.velocity, dtype=float).reshape(3),
-            mode=self.mode,
-            kappa=float(self.kappa),
-            trajectory=np.asarray(self.trajectory, dtype=float).reshape(-1, 3),
-            trajectory_dt=float(self.trajectory_dt),
-            cooperative=bool(self.health & Health.IN_MISSION),
-            starting=bool(self.health & Health.STARTING),
-            waiting=bool(self.health & Health.WAITING),
+        return _neighbour(
+            self.drone_id,
+            self.t,
+            self.health,
+            np.asarray(self.position, dtype=float).reshape(3),
+            np.asarray(self.velocity, dtype=float).reshape(3),
+            self.mode,
+            float(self.kappa),
+            np.asarray(self.trajectory, dtype=float).reshape(-1, 3),
+            float(self.trajectory_dt),
         )
+
+
+def _neighbour(
+    drone_id: int,
+    t: float,
+    health: int,
+    position: np.ndarray,
+    velocity: np.ndarray,
+    mode: Mode,
+    kappa: float,
+    trajectory: np.ndarray,
+    trajectory_dt: float,
+) -> NeighbourState:
+    h = Health(health & 0xFFFF)
+    return NeighbourState(
+        drone_id, t, position, velocity, mode, kappa, trajectory, trajectory_dt,
+        cooperative=Health.IN_MISSION in h, starting=Health.STARTING in h, waiting=Health.WAITING in h,
+    )  # fmt: skip
 
 
 def encoded_size(trajectory_len: int) -> int:
@@ -259,5 +275,4 @@ def decode_neighbour(data: bytes | bytearray | memoryview) -> tuple[NeighbourSta
     """`decode_state(data).to_neighbour()` and the message's seq, without the StateMessage in between
     (the receive path does this for every neighbour's every message); the same checks and WireErrors."""
     drone_id, seq, t, health, pos, vel, mode, kappa, traj, traj_dt = _decode(data)
-    in_mission, starting = bool(health & Health.IN_MISSION), bool(health & Health.STARTING)
-    return NeighbourState(drone_id, t, pos, vel, mode, kappa, traj, traj_dt, in_mission, starting), seq
+    return _neighbour(drone_id, t, health, pos, vel, mode, kappa, traj, traj_dt), seq
