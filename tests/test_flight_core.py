@@ -20,7 +20,7 @@ from companion.flight.settings import FlightSection, SafetySection, flight_setti
 from companion.flight.state import FlightMode, VehicleState
 from companion.geometry import polygon_edges
 from companion.mission import FormationSpec, MissionSpec, VehicleSpec
-from companion.scenario import load_scenario, resolve_scenario
+from companion.scenario import SCENARIO_DIR, load_scenario, resolve_scenario
 from sim_bridge.eval import harness
 from sim_bridge.sil.launcher import SilOptions, companion_config
 
@@ -277,6 +277,32 @@ def corridor_core(safety: SafetySection | None = None):
     return FlightCore(settings, Fixed((0.5, 0.0, 0.0)), phase=Phase.MISSION)
 
 
+class Leading(Fixed):
+    """A plan that wants its velocity one 0.3 s step on, as PRC's: the core leads the setpoint to get there."""
+
+    def decide(self, obs: Observation) -> Decision:
+        return replace(super().decide(obs), reach_s=0.3)
+
+
+def test_the_lead_never_sends_a_drone_towards_a_wall_faster_than_the_filter_lets_it_approach():
+    """A wall 0.5 m to the left, the drone backing off it at 0.4 m/s, its plan wanting 1 m/s towards it: the filter
+    allows an approach of 0.3 m/s there, and the lead (2.8 x the change, to reach it within 0.3 s) sent 1.3 m/s
+    at the wall (PX4 SIH, passage 1, 5 drones: led so, a drone closed on a wall at 0.65 m/s and touched it).
+    The led setpoint goes through the filter again (0.08 m/s sent, with the drag term); away from it the lead
+    stays."""
+    wall = [np.array([[-5.0, 0.5], [5.0, 0.5], [5.0, 3.0], [-5.0, 3.0]])]
+    settings = flight_settings(
+        SETUP, MISSION.goal_line, FlightSection(), SafetySection(), virtual_edges=polygon_edges(wall)
+    )
+    backing_off = replace(vehicle(0.0), velocity=np.array([0.0, -0.4, 0.0]))
+    towards = FlightCore(settings, Leading((0.0, 1.0, 0.0)), phase=Phase.MISSION).tick(
+        TickInputs(0.0, 0.0, backing_off)
+    )
+    assert towards.command[1] < 0.3 and towards.record.filter == ("obstacle",)
+    away = FlightCore(settings, Leading((0.0, -1.0, 0.0)), phase=Phase.MISSION).tick(TickInputs(0.0, 0.0, backing_off))
+    assert away.command[1] < -1.5  # led: -0.4 + (-1 + 0.4) / 0.36, and the drag the integrator does not yet hold
+
+
 def test_a_gap_too_narrow_for_the_position_uncertainty_ends_in_a_reported_wait_before_it():
     """1 m is 0.5 m to spare for a 0.2 m drone with a 0.05 m margin: enough at a reported sigma of 0.05 m (0.2 m
     more each side), not at 0.2 m (0.8 m more): that drone waits where it is, before the walls, in offboard (no
@@ -343,6 +369,24 @@ def test_a_funnel_too_narrow_ahead_ends_in_a_wait_as_soon_as_the_drone_sees_it()
     why = [e.fields["why"] for e in tick.events if e.kind == "phase"][0]
     wide = re.match(r"passage ahead too narrow: ([\d.]+) m wide, 0.90 m needed", why)
     assert wide and float(wide[1]) < 0.9, why
+
+
+def test_a_wall_across_the_travel_line_is_not_taken_for_a_gap_too_narrow():
+    """PX4 SIH, passage 2, 3 drones: drone 2, at the start area's upper corner, faced the wall where the passage
+    steps down to 3.5 m and waited, "0.00 m wide", stopping the swarm: the returns of the wall above it and of
+    the one ahead, thinned out at the corner, made two clusters, both left of its way. Only a gap its way runs
+    through counts, and the drone flies on."""
+    walls = [
+        np.asarray(o.polygon, dtype=float) for o in load_scenario(SCENARIO_DIR / "thesis-passage-2.toml").obstacles
+    ]
+    settings = flight_settings(
+        SETUP, MISSION.goal_line, FlightSection(autostart=True), SafetySection(), virtual_edges=polygon_edges(walls)
+    )
+    c = FlightCore(settings, Fixed((0.5, 0.0, 0.0)), phase=Phase.MISSION)
+    at_corner = VehicleState(0.0, FlightMode.OFFBOARD, "offboard", True, True, np.array([-2.79, 7.05, 5.0]),
+                             np.array([0.93, 0.07, 0.0]), position_sigma=0.057)  # fmt: skip
+    c.tick(TickInputs(0.0, 0.0, at_corner))
+    assert c.phase == Phase.MISSION
 
 
 def test_a_configured_position_sigma_replaces_the_autopilots_report():

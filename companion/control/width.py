@@ -102,10 +102,14 @@ def narrowest_width(
     sensing_range: float,
     stations: Iterable[float],
     params: WidthParams | None = None,
+    straddle: bool = False,
 ) -> PassageWidth | None:
     """The smallest w_e seen from the points `stations` metres ahead of `position` along `u_ref` (each station's
     nearest left and right points ahead of it), clustered once from `position`: a point's side does not change
-    along the travel line. None when no station has points on both sides."""
+    along the travel line. None when no station has points on both sides. `straddle`: only stations whose two
+    points lie on either side of the travel line, so that the drone's way runs between them (one wall's returns
+    split in two clusters where the beams thin out are no gap: passage 2's first wall, seen from its upper
+    corner, read 0.00 m wide)."""
     prm = params or WidthParams()
     p = np.asarray(position, dtype=float)[:2]
     u = np.asarray(u_ref, dtype=float)[:2]
@@ -136,8 +140,11 @@ def narrowest_width(
         if not left.any() or not right.any():
             continue
         dist = np.hypot(rel[:, 0] - d * u[0], rel[:, 1] - d * u[1])
-        m_l = pts[left][np.argmin(dist[left])]
-        m_r = pts[right][np.argmin(dist[right])]
+        i_l = np.flatnonzero(left)[np.argmin(dist[left])]
+        i_r = np.flatnonzero(right)[np.argmin(dist[right])]
+        if straddle and not lat[i_l] > 0.0 > lat[i_r]:
+            continue
+        m_l, m_r = pts[i_l], pts[i_r]
         width = float(abs(lateral(m_r - m_l, u)))
         if best is None or width < best.width:
             best = PassageWidth(width=width, left=m_l, right=m_r)

@@ -230,11 +230,14 @@ class FlightCore:
                 kept = self.safety.apply(obs, command, inp.silent)
                 command = kept.velocity
                 self.interventions += kept.intervened
+            # led to be reached in the plan's time, never faster towards a barrier than the filter allows
+            # (`companion.control.response`)
+            if self.phase == Phase.MISSION and action is None and decision.reach_s is not None:
+                command = self._shaper.lead(command, v.velocity, decision.reach_s)
+                if self.safety is not None:
+                    command = self.safety.apply(obs, command, inp.silent).velocity
             # the setpoint PX4's loop needs to follow that one as a first-order lag (the filter counts on it)
-            reach = decision.reach_s if self.phase == Phase.MISSION and action is None else None
-            command = bounded(
-                self._shaper.shape(command, v.velocity, inp.now, reach), s.max_speed, s.max_vertical_speed
-            )
+            command = bounded(self._shaper.shape(command, v.velocity, inp.now), s.max_speed, s.max_vertical_speed)
             self._shaper.sent(command, inp.now)
         elif self.phase in STREAMING:  # priming: hover in place until offboard is engaged
             command = np.zeros(3)
@@ -357,15 +360,15 @@ class FlightCore:
 
     def _gap(self, obs: Observation) -> tuple[float, float] | None:
         """The narrowest passage width (the controllers' estimate, `control.width`) along the travel line as far
-        as the drone senses, and the width one drone needs: its body, and with the filter on its margin and
-        sigma_k sigmas, on each side. The drone holds as soon as it sees a gap it cannot pass, while it is as far
-        from it as it can be: on PX4 SIH with stock EKF2, a drone that held only once the gap was within its
-        stopping distance stood in the funnel's narrow end, 0.38 m from a wall by its estimate, which was 0.6 m
-        off, and touched the wall."""
+        as the drone senses, where the line runs between the two sides, and the width one drone needs: its body,
+        and with the filter on its margin and sigma_k sigmas, on each side. The drone waits as soon as it sees a
+        gap it cannot pass, while it is as far from it as it can be: on PX4 SIH with stock EKF2, a drone that held
+        only once the gap was within its stopping distance stood in the funnel's narrow end, 0.38 m from a wall
+        by its estimate, which was 0.6 m off, and touched the wall."""
         s = self.settings.setup
         env = self.settings.envelope
         stations = np.append(np.arange(0.0, s.sensing_range, GAP_STEP_M), s.sensing_range)
-        ahead = narrowest_width(obs.position, obs.obstacle_points, s.u_ref, s.sensing_range, stations)
+        ahead = narrowest_width(obs.position, obs.obstacle_points, s.u_ref, s.sensing_range, stations, straddle=True)
         if ahead is None:
             return None
         keep = s.radius + (env.obstacle_margin + env.sigma_k * obs.position_sigma if env is not None else 0.0)
@@ -376,7 +379,8 @@ class FlightCore:
         env = self.settings.envelope
         if env is not None and env.assumed_sigma is not None:
             return env.assumed_sigma
-        return max(v.position_sigma or 0.0, 0.0)
+        sigma = v.position_sigma
+        return sigma if sigma is not None and math.isfinite(sigma) and sigma > 0.0 else 0.0
 
     def _goal_reached(self, position: np.ndarray, obs: Observation) -> bool:
         """Past the line, and either every neighbour is too or this drone is well clear of it."""
