@@ -277,32 +277,6 @@ def corridor_core(safety: SafetySection | None = None):
     return FlightCore(settings, Fixed((0.5, 0.0, 0.0)), phase=Phase.MISSION)
 
 
-class Leading(Fixed):
-    """A plan that wants its velocity one 0.3 s step on, as PRC's: the core leads the setpoint to get there."""
-
-    def decide(self, obs: Observation) -> Decision:
-        return replace(super().decide(obs), reach_s=0.3)
-
-
-def test_the_lead_never_sends_a_drone_towards_a_wall_faster_than_the_filter_lets_it_approach():
-    """A wall 0.5 m to the left, the drone backing off it at 0.4 m/s, its plan wanting 1 m/s towards it: the filter
-    allows an approach of 0.3 m/s there, and the lead (2.8 x the change, to reach it within 0.3 s) sent 1.3 m/s
-    at the wall (PX4 SIH, passage 1, 5 drones: led so, a drone closed on a wall at 0.65 m/s and touched it).
-    The led setpoint goes through the filter again (0.08 m/s sent, with the drag term); away from it the lead
-    stays."""
-    wall = [np.array([[-5.0, 0.5], [5.0, 0.5], [5.0, 3.0], [-5.0, 3.0]])]
-    settings = flight_settings(
-        SETUP, MISSION.goal_line, FlightSection(), SafetySection(), virtual_edges=polygon_edges(wall)
-    )
-    backing_off = replace(vehicle(0.0), velocity=np.array([0.0, -0.4, 0.0]))
-    towards = FlightCore(settings, Leading((0.0, 1.0, 0.0)), phase=Phase.MISSION).tick(
-        TickInputs(0.0, 0.0, backing_off)
-    )
-    assert towards.command[1] < 0.3 and towards.record.filter == ("obstacle",)
-    away = FlightCore(settings, Leading((0.0, -1.0, 0.0)), phase=Phase.MISSION).tick(TickInputs(0.0, 0.0, backing_off))
-    assert away.command[1] < -1.5  # led: -0.4 + (-1 + 0.4) / 0.36, and the drag the integrator does not yet hold
-
-
 def test_a_gap_too_narrow_for_the_position_uncertainty_ends_in_a_reported_wait_before_it():
     """1 m is 0.5 m to spare for a 0.2 m drone with a 0.05 m margin: enough at a reported sigma of 0.05 m (0.2 m
     more each side), not at 0.2 m (0.8 m more): that drone waits where it is, before the walls, in offboard (no

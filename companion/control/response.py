@@ -27,14 +27,11 @@ lagged plant is the unshaped model, so the shaping is tested too.
 
 A controller whose plan wants its next velocity one plan step h on (PRC: h 0.3 s) gets only
 1 - e^(-h / lag) = 36 % of the change by then, and falls behind its plan: PRC alone went into
-the walls of passage 2 in 5 flights of 10. `lead(wanted, v, h)` therefore leads the setpoint,
+the walls of passage 2 in 5 flights of 10. `shape(..., reach_s=h)` therefore leads the setpoint,
 after the safety filter has checked the velocity wanted: from v, c held for h gives
 c + (v - c) e^(-h / lag), so c = v + (wanted - v) / (1 - e^(-h / lag)). (Leading before the filter
 made the filter cut the led setpoint as if it were the velocity: drones pushed aside into the
-pockets at passage 2's choke, 7 flights of 10 stalled.) The core then puts the led setpoint
-through the filter once more: the lead overshoots the change, and towards a barrier the filter
-had just let the drone approach at 0.37 m/s that overshoot was 2.5 m/s (PX4 SIH, passage 1, 5
-drones: it closed on the wall at 0.65 m/s and touched it).
+pockets at passage 2's choke, 7 flights of 10 stalled.)
 """
 
 from __future__ import annotations
@@ -114,22 +111,16 @@ class ResponseShaper:
         self.integral = np.zeros(2)
         self._last = None
 
-    def lead(self, wanted: np.ndarray, velocity: np.ndarray, reach_s: float) -> np.ndarray:
-        """(3,) the velocity to hold for the lag to bring `velocity` to `wanted` (3,) horizontally within `reach_s`."""
-        out = np.asarray(wanted, dtype=float).copy()
-        if reach_s > 0.0 and self.response.lag > 0.0:
-            v = np.asarray(velocity, dtype=float)[:2]
-            out[:2] = v + (out[:2] - v) / -np.expm1(-reach_s / self.response.lag)
-        return out
-
-    def shape(self, command: np.ndarray, velocity: np.ndarray, now: float) -> np.ndarray:
-        """(3,) setpoint: `command` (3,) with (drag v - i) / kp added horizontally; the integral first takes in
-        the previous setpoint's effect up to `now`."""
+    def shape(self, command: np.ndarray, velocity: np.ndarray, now: float, reach_s: float | None = None) -> np.ndarray:
+        """(3,) setpoint: `command` (3,) led to be reached within `reach_s` (if given) and with (drag v - i) / kp
+        added horizontally; the integral first takes in the previous setpoint's effect up to `now`."""
         r, v = self.response, np.asarray(velocity, dtype=float)[:2]
         if self._last is not None:
             c, at = self._last
             self.integral = self.integral + r.ki * (c - v) * min(max(now - at, 0.0), 1.0)
         out = np.asarray(command, dtype=float).copy()
+        if reach_s is not None and reach_s > 0.0 and r.lag > 0.0:
+            out[:2] = v + (out[:2] - v) / -np.expm1(-reach_s / r.lag)
         out[:2] += (r.drag * v - self.integral) / r.kp
         return out
 

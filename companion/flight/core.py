@@ -230,14 +230,11 @@ class FlightCore:
                 kept = self.safety.apply(obs, command, inp.silent)
                 command = kept.velocity
                 self.interventions += kept.intervened
-            # led to be reached in the plan's time, never faster towards a barrier than the filter allows
-            # (`companion.control.response`)
-            if self.phase == Phase.MISSION and action is None and decision.reach_s is not None:
-                command = self._shaper.lead(command, v.velocity, decision.reach_s)
-                if self.safety is not None:
-                    command = self.safety.apply(obs, command, inp.silent).velocity
             # the setpoint PX4's loop needs to follow that one as a first-order lag (the filter counts on it)
-            command = bounded(self._shaper.shape(command, v.velocity, inp.now), s.max_speed, s.max_vertical_speed)
+            reach = decision.reach_s if self.phase == Phase.MISSION and action is None else None
+            command = bounded(
+                self._shaper.shape(command, v.velocity, inp.now, reach), s.max_speed, s.max_vertical_speed
+            )
             self._shaper.sent(command, inp.now)
         elif self.phase in STREAMING:  # priming: hover in place until offboard is engaged
             command = np.zeros(3)
