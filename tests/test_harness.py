@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -90,6 +91,25 @@ def test_a_drone_handed_to_its_autopilot_holds_where_it_was_by_its_estimate():
             error.step(0.1)
             away.append(np.linalg.norm(plant.state.pos[0] - held))
         assert max(away) < 2.5 and np.mean(away) < 1.0, (seed, max(away), np.mean(away))
+
+
+def test_a_decision_the_machine_delays_is_no_overrun_in_an_evaluation(monkeypatch):
+    """Simulated time does not wait for the wall clock: a decision that took 0.15 s of it (here a sleep: the OS
+    running something else) but no CPU is not the overrun that would brake the drone and then hold it."""
+    real = harness.make_controller
+
+    class Delayed:
+        def __init__(self, inner):
+            self.inner, self.name = inner, inner.name
+
+        def decide(self, obs):
+            time.sleep(0.15)
+            return self.inner.decide(obs)
+
+    monkeypatch.setattr(harness, "make_controller", lambda *a, **k: Delayed(real(*a, **k)))
+    f = fly(OPEN.with_drones(1), "erc", time_limit=2.0)
+    records = [row[0] for row in f.run.records]
+    assert len(records) >= 19 and all(r.phase == "mission" and r.failsafe is None for r in records)
 
 
 def test_erc_in_the_open_reaches_the_goal_and_the_metrics_agree_with_the_track(open_flight):

@@ -17,7 +17,10 @@ as the multi-process SIL, at a fraction of its cost.
   on an estimate whose velocity is off, the truth random-walks away (gps-stock: 2.4 m into a
   wall within a minute of a narrow-gap hold).
 - Control at 1/dt (10 Hz), as `sim_bridge.eval.loop` describes; commands can take effect
-  `command_delay` ticks late.
+  `command_delay` ticks late. The cores time their decisions in the thread's CPU time, as PRC
+  times its solves: in simulated time a decision the OS preempted overran nothing (on the wall
+  clock, an eval beside a test run braked passage 2's drones by the overrun failsafe until they
+  held: 3 flights of 10 stalled that fly to the goal on a quiet machine).
 - `safety`: the drones' `[safety]` section (default: a SIL drone's, the safety filter on);
   `Flight.filtered` says when the filter changed a command.
 - Stops as the loop says; `Flight.ended` says why. A stall ends the flight as not reaching
@@ -318,7 +321,12 @@ def fly(
         scenario = with_seed(scenario, seed)
     setups = setups_for(scenario, dt, ideal=response is None)
     cores = [
-        FlightCore(eval_settings(scenario, s, safety), make_controller(controller, s, params), phase=Phase.MISSION)
+        FlightCore(
+            eval_settings(scenario, s, safety),
+            make_controller(controller, s, params),
+            phase=Phase.MISSION,
+            stopwatch=time.thread_time,  # the overrun check on the decision's own work (module docstring)
+        )
         for s in setups
     ]
     n = len(cores)

@@ -13,6 +13,8 @@ are not physical here, as in the harness: a drone inside one is scored as a coll
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from companion.control.registry import make_controller
@@ -105,7 +107,12 @@ def fly_jsbsim(
     """One flight from the ground, as the scoring reads it."""
     sc = with_seed(scenario, seed)
     setups = setups_for(sc, DT)
-    cores = [FlightCore(eval_settings(sc, s), make_controller(controller, s), phase=Phase.WAIT_HEALTHY) for s in setups]
+    cores = [
+        FlightCore(
+            eval_settings(sc, s), make_controller(controller, s), phase=Phase.WAIT_HEALTHY, stopwatch=time.thread_time
+        )
+        for s in setups
+    ]  # decisions timed in CPU time, as the harness' (sim_bridge.eval.harness)
     fleet = JsbsimFleet([Vehicle(tuple(p)) for p in sc.start_positions()])
     run = fly_loop(
         sc,
