@@ -231,7 +231,7 @@ def test_the_daemon_and_the_evaluation_fly_the_same_tick(tmp_path, monkeypatch):
     made: list[Recording] = []
 
     def recording(settings, controller, **kw):
-        made.append(Recording(settings, controller, **kw, stopwatch=lambda: 0.0))
+        made.append(Recording(settings, controller, **{**kw, "stopwatch": lambda: 0.0}))
         return made[-1]
 
     monkeypatch.setattr(harness, "FlightCore", recording)
