@@ -231,3 +231,18 @@ def test_the_drift_is_what_the_position_did_beyond_the_velocity():
         drift = consistent.update(t, np.array([t * t, 0.0, 5.0]), np.array([2.0 * t, 0.0, 0.0]))
     assert np.allclose(drift, 0.0, atol=1e-9)  # accelerating, but the velocity accounts for all of it
     assert np.allclose(consistent.update(0.0, np.array([9.0, 0.0, 5.0]), np.zeros(3)), 0.0)  # the clock went back
+
+
+def test_boxed_in_between_a_wall_and_a_neighbour_it_keeps_the_wall_and_gives_way_on_the_neighbour():
+    """A wall 0.5 m to the left, a neighbour 0.55 m to the right closing at 1 m/s: no velocity keeps both barriers.
+    The neighbour's is relaxed (it filters too and makes room), never the wall's: relaxing both alike sent the
+    drone at the wall at 1.28 m/s where the wall allows 0.31 (swarm-sim, passage 1, 5 drones: 0.07 m into it)."""
+    wall = np.column_stack([np.arange(-2.0, 2.01, 0.1), np.full(41, 0.5)])
+    here, still = np.array([0.0, 0.0, 5.0]), np.zeros(3)
+    pressing = NeighbourState(1, 0.0, np.array([0.0, -0.55, 5.0]), np.array([0.0, 1.0, 0.0]))
+    f = SafetyFilter(ENV)
+    wall_only = f.apply(Observation(0.0, here, still, (), wall), np.array([0.0, 5.0, 0.0])).velocity[1]
+    boxed = f.apply(Observation(0.0, here, still, (pressing,), wall), np.zeros(3))
+    assert 0.0 < wall_only < 0.4 and "neighbour 1" in boxed.bound
+    assert boxed.velocity[1] <= wall_only + 1e-6, (boxed.velocity, wall_only)
+    assert boxed.velocity[1] > 0.9 * wall_only  # and as far from the neighbour as the wall allows

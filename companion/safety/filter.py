@@ -152,7 +152,7 @@ class SafetyFilter:
         rows, labels = self._barriers(obs, p, silent)
         v0 = cmd[:2]
         bound = [labels[k] for k in np.flatnonzero(rows[0] @ v0 < rows[1] - 1e-6)]  # the speed rows always there
-        vxy = v0 if not bound else self._nearest(v0, *rows)
+        vxy = v0 if not bound else self._nearest(v0, *rows, labels)
         vz, z_bound = self._vertical(float(cmd[2]), float(p[2]))
         if z_bound:
             bound.append(z_bound)
@@ -238,23 +238,25 @@ class SafetyFilter:
 
     # -- the projection -------------------------------------------------------------------
 
-    def _nearest(self, v0: np.ndarray, A: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """argmin |v - v0| over A v >= b; when no v keeps every barrier, the barriers (never the speed
-        limit) are relaxed by the least common amount that admits one, found by bisection."""
+    def _nearest(self, v0: np.ndarray, A: np.ndarray, b: np.ndarray, labels: Sequence[str]) -> np.ndarray:
+        """argmin |v - v0| over A v >= b; when no v keeps every barrier, the neighbours' barriers are relaxed
+        first, by the least common amount that admits one (found by bisection), and only if that cannot do
+        the walls' and the fence's too (never the speed limit). A neighbour runs its own filter and makes room; a
+        wall does not (as ORCA keeps obstacles hard and relaxes agents): relaxing all alike let a drone boxed
+        in by two neighbours in passage 1's funnel 0.07 m into the wall (swarm-sim, 5 drones, rtk)."""
         v = _nearest_feasible(v0, A, b)
         if v is not None:
             return v
-        soft = np.arange(len(b)) < len(b) - SPEED_SIDES
-        lo, hi = 0.0, max(float(b[soft].max(initial=0.0)), 0.0) + 1e-6  # at hi, v = 0 keeps every row
-        best = np.zeros(2)
-        for _ in range(RELAX_STEPS):
-            mid = 0.5 * (lo + hi)
-            v = _nearest_feasible(v0, A, b - mid * soft)
-            if v is None:
-                lo = mid
-            else:
-                hi, best = mid, v
-        return best
+        barrier = np.arange(len(b)) < len(b) - SPEED_SIDES
+        agents = barrier & np.array([label.startswith(("neighbour", "silent")) for label in labels])
+        if agents.any():
+            # relaxed by their b plus the speed limit, the neighbours' rows bind no velocity the speed rows allow
+            v = _relaxed(v0, A, b, agents, float(b[agents].max()) + self.env.max_speed + 1e-6)
+            if v is not None:
+                return v
+        hi = max(float(b[barrier].max(initial=0.0)), 0.0) + 1e-6  # at hi, v = 0 keeps every row
+        v = _relaxed(v0, A, b, barrier, hi)
+        return v if v is not None else np.zeros(2)  # (v = 0 keeps every row at hi: not reached)
 
 
 def nearest_in_bearing(p: np.ndarray, pts: np.ndarray, window: float) -> np.ndarray:
@@ -274,6 +276,23 @@ def _away(p: np.ndarray, q: np.ndarray, keep: float) -> tuple[np.ndarray, np.nda
     dist = np.hypot(d[:, 0], d[:, 1])
     n = np.where(dist[:, None] > 1e-9, d / np.maximum(dist, 1e-9)[:, None], np.array([1.0, 0.0]))
     return n, dist - keep
+
+
+def _relaxed(v0: np.ndarray, A: np.ndarray, b: np.ndarray, soft: np.ndarray, hi: float) -> np.ndarray | None:
+    """The nearest v to v0 with the `soft` rows relaxed by the least common amount up to `hi` that admits one
+    (bisection), or None if even `hi` does not."""
+    best = _nearest_feasible(v0, A, b - hi * soft)
+    if best is None:
+        return None
+    lo = 0.0
+    for _ in range(RELAX_STEPS):
+        mid = 0.5 * (lo + hi)
+        v = _nearest_feasible(v0, A, b - mid * soft)
+        if v is None:
+            lo = mid
+        else:
+            hi, best = mid, v
+    return best
 
 
 def _nearest_feasible(v0: np.ndarray, A: np.ndarray, b: np.ndarray) -> np.ndarray | None:
